@@ -46,32 +46,14 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _util import machine, measure  # noqa: E402
 
 from fbslab.coupling import couple  # noqa: E402
-from fbslab.models import LumpedModel  # noqa: E402
+from fbslab.models import LumpedModel, random_network  # noqa: E402
 
 
 def network(n: int, prefix: str, seed: int) -> LumpedModel:
     """A grounded random spring-mass network: chain, cross springs, non-proportional damping."""
-    rng = np.random.default_rng(seed)
-    K = np.zeros((n, n))
-    C = np.zeros((n, n))
-    idx = np.arange(n - 1)
-    extra = rng.integers(0, n, (n // 4, 2))
-    extra = extra[extra[:, 0] != extra[:, 1]]
-    for a, b in [(idx, idx + 1), (extra[:, 0], extra[:, 1])]:
-        k = rng.uniform(1e5, 1e6, a.size)
-        c = rng.uniform(1.0, 10.0, a.size)
-        np.add.at(K, (a, a), k)
-        np.add.at(K, (b, b), k)
-        np.add.at(K, (a, b), -k)
-        np.add.at(K, (b, a), -k)
-        np.add.at(C, (a, a), c)
-        np.add.at(C, (b, b), c)
-        np.add.at(C, (a, b), -c)
-        np.add.at(C, (b, a), -c)
-    g = rng.choice(n, max(1, n // 20), replace=False)
-    K[g, g] += rng.uniform(1e5, 1e6, g.size)
-    M = np.diag(rng.uniform(0.1, 1.0, n))
-    return LumpedModel([f"{prefix}.{k}" for k in range(n)], M, K, C + 1e-4 * K, name=prefix)
+    return random_network(n, seed=seed, prefix=f"{prefix}.", cross_springs=n // 4,
+                          n_ground=max(1, n // 20), stiffness=(1e5, 1e6), dampers=(1.0, 10.0),
+                          mass=(0.1, 1.0), rayleigh=(0.0, 1e-4), name=prefix)
 
 
 def numpy_lmfbs(YA: np.ndarray, YB: np.ndarray, B: np.ndarray, o=None, i=None) -> np.ndarray:
@@ -185,6 +167,7 @@ def main(argv=None) -> int:
             f"{'numpy/fbslab':>12} | {'fbslab MiB':>10} {'numpy MiB':>10} | {'max rel diff':>12}")
     print(head)
     print("-" * len(head))
+    floors: list[tuple[int, float, float, float]] = []
     for n_c in ncs:
         ia = rng.choice(n_dof, n_c, replace=False)
         ib = rng.choice(n_dof, n_c, replace=False)
@@ -250,6 +233,7 @@ def main(argv=None) -> int:
                 t_read = timed(read_floor, rep)
                 wf = f"{t_read:>13.4f} r"
                 ratio = f"{t_fb / t_solve:>11.2f}x"
+                floors.append((n_c, t_fb, t_solve, t_read))
             py = f"{'skip':>8}"
             if pyfbs_cls is not None:  # pragma: no cover - no pyFBS release has one
                 py = f"{'n/a':>8}"
@@ -257,6 +241,13 @@ def main(argv=None) -> int:
                   f"{ratio} {t_np / t_fb:>11.1f}x | {m_fb:>10.1f} {m_np:>10.1f} | {diff:>12.1e}")
     print("\nfbslab/floor: fbslab time over the solve floor (block outputs) or over the solve "
           "+ gemm floors (full output). g = gemm floor, r = read floor.")
+    if floors:
+        print("\nblock outputs, against both floors (a block coupling must read the entries and "
+              "solve the interface problem):")
+        print(f"{'n_c':>4} | {'read/solve':>10} | {'fbslab/solve':>12} | {'fbslab/(read+solve)':>19}")
+        for n_c, t_fb, t_solve, t_read in floors:
+            print(f"{n_c:>4} | {t_read / t_solve:>9.2f}x | {t_fb / t_solve:>11.2f}x | "
+                  f"{t_fb / (t_read + t_solve):>18.2f}x")
     return 0
 
 

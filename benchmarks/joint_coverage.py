@@ -37,18 +37,15 @@ from pathlib import Path
 
 import numpy as np
 
-from fbslab import Joint, assemble, virtual
+from fbslab import virtual
 from fbslab.joint import ALL_METHODS, identify_joint
 from fbslab.joint.forward import couple_interface
 from fbslab.joint.methods import direct
 from fbslab.joint.problem import prepare
-from fbslab.models import reducer
+from fbslab.models import joined_networks, reducer
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _util import machine  # noqa: E402
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from conftest import random_network  # noqa: E402
 
 REDUCER_GRID = np.arange(2.0, 4000.0 + 1, 2.0)
 NETWORK_GRID = np.arange(0.25, 300.0 + 1e-9, 0.25)
@@ -62,17 +59,6 @@ def reducer_case(coupling: str, k_theta: float | None = None):
     p = reducer.load_parameters(overrides=over)
     A, B = reducer.subsystems(p, coupling)
     return A, B, reducer.full_model(p, coupling), reducer.interface(p, coupling)[1]
-
-
-def network_case(seed: int, n: int = 6):
-    rng = np.random.default_rng(seed)
-    A = random_network(rng, n, "A.")
-    B = random_network(rng, n, "B.")
-    a = rng.choice(n, 3, replace=False)
-    b = rng.choice(n, 3, replace=False)
-    joints = [Joint(f"A.{i}", f"B.{j}", k=float(rng.uniform(1e4, 1e5)),
-                    c=float(rng.uniform(0.5, 5.0))) for i, j in zip(a, b)]
-    return A, B, assemble([A, B], joints=joints, name="AB"), joints
 
 
 def measure(case, freq, level, seed, quantity, internal=False):
@@ -131,7 +117,7 @@ def table_noise_free() -> None:
     print("\n1. Noise-free: largest relative error of k and c over the pairs")
     cases = [("reducer Kramer", reducer_case("kramer"), REDUCER_GRID),
              ("reducer Nelson-Crandall", reducer_case("nelson-crandall"), REDUCER_GRID)]
-    cases += [(f"network {s}", network_case(s), NETWORK_GRID) for s in range(3)]
+    cases += [(f"network {s}", joined_networks(6, seed=s), NETWORK_GRID) for s in range(3)]
     widths = [24, 11] + [19] * len(ALL_METHODS)
     print(fmt_row(["case", "baseline k"] + [f"{m} k / c" for m in ALL_METHODS], widths))
     for name, case, freq in cases:
@@ -154,15 +140,35 @@ def _stats(err: np.ndarray, se: np.ndarray) -> str:
             f"{np.mean(se) * 100:6.2f} {np.mean(np.abs(err) < 1.96 * se) * 100:4.0f}%")
 
 
+def print_coverage(results: dict[str, list], n_pairs: int, label: str, width: int,
+                   seconds: dict[str, float] | None = None) -> None:
+    """Rows per estimator and pair: mean error, RMS error, mean stated se and coverage of k
+    and c. ``results[name]`` holds one ``(k err, c err, k se, c se)`` tuple of arrays (n_pairs,)
+    per seed; ``seconds[name]``, the mean time per fit, adds a column."""
+    cols = [label, "pair", "k: mean   rms     se  cover", "c: mean   rms     se  cover"]
+    widths = [width, 4, 28, 28]
+    if seconds is not None:
+        cols, widths = cols + ["s/fit"], widths + [6]
+    print("  " + fmt_row(cols, widths))
+    for name, rows in results.items():
+        ek, ec, sk, sc = (np.array(x) for x in zip(*rows))  # each (seeds, n_pairs)
+        for p in range(n_pairs):
+            cells = [name if p == 0 else "", p, _stats(ek[:, p], sk[:, p]),
+                     _stats(ec[:, p], sc[:, p])]
+            if seconds is not None:
+                cells.append(f"{seconds[name]:.2f}" if name in seconds and p == 0 else "")
+            print("  " + fmt_row(cells, widths))
+
+
 def table_noise(seeds: int) -> None:
     print(f"\n2. 1 % noise on every FRF, {seeds} seeds. Per pair: mean error %, RMS error %, "
           "mean stated se %, coverage of |err| < 1.96 se")
     cases = [("reducer Kramer (accel.)", reducer_case("kramer"), REDUCER_GRID, "accelerance"),
              ("reducer N-C (accel.)", reducer_case("nelson-crandall"), REDUCER_GRID,
               "accelerance"),
-             ("network 0 (recept.)", network_case(0), NETWORK_GRID, "receptance"),
-             ("network 1 (recept.)", network_case(1), NETWORK_GRID, "receptance"),
-             ("network 2 (recept.)", network_case(2), NETWORK_GRID, "receptance")]
+             ("network 0 (recept.)", joined_networks(6, seed=0), NETWORK_GRID, "receptance"),
+             ("network 1 (recept.)", joined_networks(6, seed=1), NETWORK_GRID, "receptance"),
+             ("network 2 (recept.)", joined_networks(6, seed=2), NETWORK_GRID, "receptance")]
     for name, case, freq, qty in cases:
         J = case[3]
         kt = np.array([j.k for j in J])
@@ -180,23 +186,13 @@ def table_noise(seeds: int) -> None:
                 times[m] += time.perf_counter() - t0
                 res[m].append((e.k / kt - 1, e.c / ct - 1, e.k_std / kt, e.c_std / ct))
         print(f"\n  {name}: pairs " + ", ".join(f"{j.a}={j.b}" for j in J))
-        print("  " + fmt_row(["method", "pair", "k: mean   rms     se  cover",
-                              "c: mean   rms     se  cover", "s/fit"], [11, 4, 28, 28, 6]))
-        for m, rows in res.items():
-            ek = np.array([r[0] for r in rows])
-            ec = np.array([r[1] for r in rows])
-            sk = np.array([r[2] for r in rows])
-            sc = np.array([r[3] for r in rows])
-            for p in range(len(J)):
-                t = f"{times[m] / seeds:.2f}" if m in times and p == 0 else ""
-                print("  " + fmt_row([m if p == 0 else "", p, _stats(ek[:, p], sk[:, p]),
-                                      _stats(ec[:, p], sc[:, p]), t], [11, 4, 28, 28, 6]))
+        print_coverage(res, len(J), "method", 11, {m: t / seeds for m, t in times.items()})
 
 
 def table_eiv(seeds: int, nboot: int) -> None:
     print(f"\n3. Errors in variables (network 0, 1 % receptance noise, {seeds} seeds): which "
           "standard errors cover?")
-    case = network_case(0)
+    case = joined_networks(6, seed=0)
     J = case[3]
     kt = np.array([j.k for j in J])
     ct = np.array([j.c for j in J])
@@ -213,16 +209,7 @@ def table_eiv(seeds: int, nboot: int) -> None:
         bs = e1.info["bootstrap"]["std"]
         rows[f"ML forward, bootstrap se ({nboot})"].append(
             (e1.k / kt - 1, e1.c / ct - 1, bs["k"] / kt, bs["c"] / ct))
-    print("  " + fmt_row(["estimator / error bars", "pair", "k: mean   rms     se  cover",
-                          "c: mean   rms     se  cover"], [34, 4, 28, 28]))
-    for name, rr in rows.items():
-        ek = np.array([r[0] for r in rr])
-        ec = np.array([r[1] for r in rr])
-        sk = np.array([r[2] for r in rr])
-        sc = np.array([r[3] for r in rr])
-        for p in range(len(J)):
-            print("  " + fmt_row([name if p == 0 else "", p, _stats(ek[:, p], sk[:, p]),
-                                  _stats(ec[:, p], sc[:, p])], [34, 4, 28, 28]))
+    print_coverage(rows, len(J), "estimator / error bars", 34)
 
 
 def _sensitivity(case, freq, k_theta) -> tuple[float, float]:

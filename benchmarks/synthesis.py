@@ -18,29 +18,15 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 from _util import machine, measure  # noqa: E402
 
-from fbslab.models import LumpedModel  # noqa: E402
+from fbslab.models import LumpedModel, random_network  # noqa: E402
 
 
 def network(n: int, seed: int = 0) -> LumpedModel:
-    """A grounded random spring-mass chain with cross springs and non-proportional damping."""
-    rng = np.random.default_rng(seed)
-    K = np.zeros((n, n))
-    C = np.zeros((n, n))
-    idx = np.arange(n - 1)
-    for a, b in [(idx, idx + 1), (idx[:-5], idx[:-5] + 5)]:
-        k = rng.uniform(1e5, 1e6, a.size)
-        c = rng.uniform(1.0, 10.0, a.size)
-        np.add.at(K, (a, a), k)
-        np.add.at(K, (b, b), k)
-        np.add.at(K, (a, b), -k)
-        np.add.at(K, (b, a), -k)
-        np.add.at(C, (a, a), c)
-        np.add.at(C, (b, b), c)
-        np.add.at(C, (a, b), -c)
-        np.add.at(C, (b, a), -c)
-    K[0, 0] += 1e6
-    M = np.diag(rng.uniform(0.1, 1.0, n))
-    return LumpedModel([f"x{k}" for k in range(n)], M, K, C, name=f"network{n}")
+    """A grounded random spring-mass chain with cross springs ``(k, k + 5)`` and
+    non-proportional damping."""
+    return random_network(n, seed=seed, cross_springs=[(k, k + 5) for k in range(n - 6)],
+                          grounded=[0], stiffness=(1e5, 1e6), dampers=(1.0, 10.0),
+                          mass=(0.1, 1.0), name=f"network{n}")
 
 
 def per_line_direct(model: LumpedModel, freq, o, i):

@@ -3,7 +3,6 @@
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import random_network
 
 from fbslab import FRF, LumpedModel, ValidationError
 from fbslab.compare import (
@@ -19,6 +18,7 @@ from fbslab.compare import (
     peak_frequencies,
     relative_error,
 )
+from fbslab.models import random_network
 
 
 def sdof(m=2.0, k=2e6, zeta=0.01):
@@ -28,7 +28,7 @@ def sdof(m=2.0, k=2e6, zeta=0.01):
 
 @pytest.fixture
 def block(rng):
-    model = random_network(rng, 5, prefix="n")
+    model = random_network(5, seed=rng, prefix="n")
     freq = np.linspace(5.0, 150.0, 400)
     return model, model.frf(freq, outputs=["n0", "n2", "n4"], inputs=["n1", "n3"])
 
@@ -49,7 +49,7 @@ def test_frac_ignores_a_complex_scale_per_entry(block, rng):
 
 def test_frac_of_unrelated_frfs_is_below_one(block, rng):
     model, H = block
-    other = random_network(np.random.default_rng(7), 5, prefix="n")
+    other = random_network(5, seed=7, prefix="n")
     G = other.frf(H.freq, outputs=H.outputs, inputs=H.inputs)
     f = frac(G, H)
     assert np.all(f < 0.9)
@@ -164,7 +164,7 @@ def test_peak_estimator_on_separated_modes():
 
 
 def test_natural_frequencies_of_a_model_are_its_poles(rng):
-    model = random_network(rng, 6, grounded=False)
+    model = random_network(6, seed=rng, grounded=False)
     est = natural_frequencies(model)
     modes = model.modes()
     elastic = modes.natural_frequencies_hz > 0

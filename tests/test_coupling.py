@@ -27,6 +27,7 @@ from fbslab.errors import (
     SingularInterfaceError,
     ValidationError,
 )
+from fbslab.models import random_network
 
 FREQ = np.linspace(0.5, 150.0, 90)  # Hz; above 0 (free subsystems have rigid-body modes)
 PROPS = settings(max_examples=20, deadline=None, derandomize=True,
@@ -35,24 +36,10 @@ PROPS = settings(max_examples=20, deadline=None, derandomize=True,
 
 # ---------------------------------------------------------------------------- fixtures
 def network(rng: np.random.Generator, n: int, prefix: str, grounded: bool) -> LumpedModel:
-    """Random spring-mass-damper network (chain + extra springs), non-proportional damping."""
-    K = np.zeros((n, n))
-    C = np.zeros((n, n))
-    links = [(k, k + 1) for k in range(n - 1)]
-    for _ in range(n // 2):
-        a, b = rng.choice(n, 2, replace=False)
-        links.append((int(a), int(b)))
-    for a, b in links:
-        e = np.zeros(n)
-        e[a], e[b] = 1.0, -1.0
-        K += rng.uniform(1e4, 1e5) * np.outer(e, e)
-        C += rng.uniform(1.0, 20.0) * np.outer(e, e)
-    if grounded:
-        g = int(rng.integers(n))
-        K[g, g] += rng.uniform(1e4, 1e5)
-        C[g, g] += rng.uniform(1.0, 20.0)
-    M = np.diag(rng.uniform(0.2, 2.0, n))
-    return LumpedModel([f"{prefix}.{k}" for k in range(n)], M, K, C, name=prefix)
+    """Random network (chain + n // 2 cross springs, non-proportional damping, one grounding
+    spring when grounded), labels ``prefix.k``."""
+    return random_network(n, seed=rng, prefix=f"{prefix}.", grounded=grounded,
+                          n_ground=1 if grounded else None, dampers=(1.0, 20.0))
 
 
 class _Forest:
@@ -254,7 +241,9 @@ def test_stiff_joint_converges_monotonically_to_rigid():
     # asymptotically the error falls like 1/k: one decade of k, one decade of error
     ratios = errs[1:] / errs[:-1]
     assert np.all(np.abs(np.log10(ratios[-4:]) + 1) < 0.1), ratios
-    assert errs[-1] < 1e-6
+    # ... with an O(1) constant in units of (subsystem stiffness / joint stiffness)
+    k_sub = max(np.abs(A.K).max(), np.abs(B.K).max())
+    assert errs[-1] < 10 * k_sub / ks[-1], (errs[-1], k_sub / ks[-1])
 
 
 # ---------------------------------------------------------------------------- receptance coupling

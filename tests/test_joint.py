@@ -13,7 +13,6 @@ import warnings
 
 import numpy as np
 import pytest
-from conftest import random_network
 
 from fbslab import FRF, Joint, assemble, virtual
 from fbslab.coupling import JointMatrix, couple
@@ -33,7 +32,7 @@ from fbslab.joint import (
     noise_variance,
     prepare,
 )
-from fbslab.models import reducer
+from fbslab.models import joined_networks, random_network, reducer
 
 RED_FREQ = np.arange(8.0, 4000.0 + 1, 8.0)     # Hz, above 0 (free subsystems)
 NET_FREQ = np.arange(0.5, 300.0 + 1e-9, 0.5)
@@ -47,17 +46,6 @@ def reducer_case(coupling: str, k_theta: float | None = None):
     p = reducer.load_parameters(overrides=over)
     A, B = reducer.subsystems(p, coupling)
     return A, B, reducer.full_model(p, coupling), reducer.interface(p, coupling)[1]
-
-
-def network_case(seed: int, n: int = 6):
-    rng = np.random.default_rng(seed)
-    A = random_network(rng, n, "A.")
-    B = random_network(rng, n, "B.")
-    a = rng.choice(n, 3, replace=False)
-    b = rng.choice(n, 3, replace=False)
-    joints = [Joint(f"A.{i}", f"B.{j}", k=float(rng.uniform(1e4, 1e5)),
-                    c=float(rng.uniform(0.5, 5.0))) for i, j in zip(a, b)]
-    return A, B, assemble([A, B], joints=joints, name="AB"), joints
 
 
 def exact(case, freq, internal: bool = False):
@@ -115,7 +103,7 @@ def test_reducer_noise_free_every_method(coupling, method):
 @pytest.mark.parametrize("seed", [0, 1, 2])
 @pytest.mark.parametrize("method", ALL_METHODS)
 def test_networks_noise_free_every_method(seed, method):
-    case = network_case(seed)
+    case = joined_networks(6, seed=seed)
     J = case[3]
     YC, YA, YB = exact(case, NET_FREQ, internal=method == "extended")
     est = quiet(identify_joint, YC, [YA, YB], pairs_of(J), method=method)
@@ -125,7 +113,7 @@ def test_networks_noise_free_every_method(seed, method):
 
 def test_kcm_model_recovers_a_joint_inertance():
     rng = np.random.default_rng(5)
-    A, B = random_network(rng, 5, "A."), random_network(rng, 5, "B.")
+    A, B = random_network(5, seed=rng, prefix="A."), random_network(5, seed=rng, prefix="B.")
     J = [Joint("A.1", "B.3", k=4e4, c=2.0, m=0.05), Joint("A.4", "B.0", k=7e4, c=1.0, m=0.02)]
     case = (A, B, assemble([A, B], joints=J), J)
     YC, YA, YB = exact(case, NET_FREQ)
@@ -139,7 +127,7 @@ def test_kcm_model_recovers_a_joint_inertance():
 def test_hysteretic_model_against_lm_fbs_coupling():
     """A structural-damping joint Z = k (1 + i eta), coupled by fbslab.coupling.couple."""
     rng = np.random.default_rng(6)
-    A, B = random_network(rng, 5, "A."), random_network(rng, 5, "B.")
+    A, B = random_network(5, seed=rng, prefix="A."), random_network(5, seed=rng, prefix="B.")
     a, b = ["A.0", "A.2"], ["B.1", "B.4"]
     k, eta = np.array([3e4, 6e4]), np.array([0.02, 0.05])
     YA, YB = A.frf(NET_FREQ, a, a), B.frf(NET_FREQ, b, b)
@@ -155,7 +143,7 @@ def test_hysteretic_model_against_lm_fbs_coupling():
 def test_full_joint_matrix():
     """Two pairs coupled through a full (non-diagonal) stiffness and damping matrix."""
     rng = np.random.default_rng(7)
-    A, B = random_network(rng, 5, "A."), random_network(rng, 5, "B.")
+    A, B = random_network(5, seed=rng, prefix="A."), random_network(5, seed=rng, prefix="B.")
     K = np.array([[6e4, -1.5e4], [-1.5e4, 4e4]])
     C = np.array([[3.0, 0.8], [0.8, 2.0]])
     a, b = ["A.1", "A.3"], ["B.0", "B.2"]
@@ -172,7 +160,7 @@ def test_full_joint_matrix():
 
 def test_couple_interface_matches_lm_fbs():
     rng = np.random.default_rng(8)
-    A, B = random_network(rng, 4, "A."), random_network(rng, 4, "B.")
+    A, B = random_network(4, seed=rng, prefix="A."), random_network(4, seed=rng, prefix="B.")
     a, b = ["A.0", "A.3"], ["B.1", "B.2"]
     YA, YB = A.frf(NET_FREQ[:40], a, a), B.frf(NET_FREQ[:40], b, b)
     K, Cm = np.array([[5e4, 1e4], [1e4, 3e4]]), np.array([[2.0, 0.3], [0.3, 1.0]])
@@ -188,7 +176,7 @@ def test_couple_interface_matches_lm_fbs():
 @pytest.mark.parametrize("method", METHODS)
 def test_first_order_variance_matches_monte_carlo(method):
     """At small noise the propagated Var(Z_J) equals the Monte-Carlo variance."""
-    case = network_case(0)
+    case = joined_networks(6, seed=0)
     J = case[3]
     freq = NET_FREQ[100:106]
     YC, YA, YB = exact(case, freq, internal=method == "extended")
@@ -240,7 +228,7 @@ def test_kramer_one_percent_noise_coverage():
 
 
 def test_network_one_percent_noise_forward():
-    case = network_case(2)
+    case = joined_networks(6, seed=2)
     J = case[3]
     kt, ct = np.array([j.k for j in J]), np.array([j.c for j in J])
     freq = np.arange(0.5, 200.0 + 1e-9, 0.5)
@@ -256,7 +244,7 @@ def test_network_one_percent_noise_forward():
 def test_classical_updating_is_biased_and_overconfident_eiv_is_not():
     """Errors in variables: with noisy subsystem FRFs, model updating that takes them as
     exact gets damping biased with too-small error bars; the ML fit with nuisance does not."""
-    case = network_case(0)
+    case = joined_networks(6, seed=0)
     J = case[3]
     ct = np.array([j.c for j in J])
     freq = np.arange(0.5, 200.0 + 1e-9, 0.5)
@@ -364,7 +352,7 @@ def test_noise_variance_sources():
     assert info2["source"] == "given"
     assert np.allclose(v2, 0.05**2 * np.mean(np.abs(H) ** 2, axis=0))
     # data-based estimate of a noise floor on a smooth FRF: within 20 % of the truth
-    B = network_case(3)[1]
+    B = joined_networks(6, seed=3)[1]
     y = virtual.measure(B, NET_FREQ, ["B.0"], ["B.0"], virtual.RelativeRMSNoise(0.01), seed=2)
     ve, infoe = noise_variance(y, "estimate")
     truth = 0.01**2 * np.mean(np.abs(B.frf(NET_FREQ, ["B.0"], ["B.0"]).data) ** 2)

@@ -2,9 +2,9 @@
 
 import numpy as np
 import pytest
-from conftest import random_network
 
 from fbslab import Joint, LabelError, LumpedModel, ValidationError, assemble
+from fbslab.models import random_network
 
 
 def rel(a, b):
@@ -13,7 +13,7 @@ def rel(a, b):
 
 @pytest.mark.parametrize("grounded", [True, False])
 def test_modal_equals_direct_non_proportional(rng, grounded):
-    model = random_network(rng, 12, "n", grounded=grounded)
+    model = random_network(12, seed=rng, prefix="n", grounded=grounded)
     if not grounded:
         assert model.modes().n_rigid == 1
     f = np.linspace(0.5, 150.0, 700)
@@ -37,7 +37,7 @@ def test_repeated_eigenvalues_modal_exact():
 
 
 def test_block_selection_and_quantities(rng):
-    model = random_network(rng, 8, "q")
+    model = random_network(8, seed=rng, prefix="q")
     f = np.linspace(1, 100, 50)
     full = model.frf(f).data
     blk = model.frf(f, outputs=["q3", "q1"], inputs=["q5"]).data
@@ -55,7 +55,7 @@ def test_eigen_frequencies_and_damping_match_single_dof():
 
 
 def test_free_chain_rigid_mode_and_zero_hz_refused(rng):
-    model = random_network(rng, 5, "f", grounded=False)
+    model = random_network(5, seed=rng, prefix="f", grounded=False)
     phi = model.modes().rigid
     assert phi.shape == (5, 1)
     np.testing.assert_allclose(phi.T @ model.M @ phi, [[1.0]], rtol=1e-12)
@@ -79,8 +79,8 @@ def test_model_validation():
 
 
 def test_assembly_rigid_and_joints_equal_hand_built(rng):
-    A = random_network(rng, 4, "A.", grounded=False)
-    B = random_network(rng, 3, "B.")
+    A = random_network(4, seed=rng, prefix="A.", grounded=False)
+    B = random_network(3, seed=rng, prefix="B.")
     k, c = 3e4, 2.0
     asm = assemble([A, B], rigid=[("A.0", "B.0")], joints=[Joint("A.3", "B.2", k, c)])
     # hand-built: 7 DOFs, then merge B.0 into A.0
@@ -116,10 +116,10 @@ def test_joint_sign_convention():
 
 
 def test_assembly_errors(rng):
-    A = random_network(rng, 3, "A.")
+    A = random_network(3, seed=rng, prefix="A.")
     with pytest.raises(LabelError, match="more than one model"):
         assemble([A, A])
-    B = random_network(rng, 3, "B.")
+    B = random_network(3, seed=rng, prefix="B.")
     with pytest.raises(LabelError, match="'B.9'"):
         assemble([A, B], rigid=[("A.0", "B.9")])
     with pytest.raises(ValidationError, match="redundant"):

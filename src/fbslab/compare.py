@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ._validate import check_band
 from .errors import FitError, ValidationError
 from .frf import FRF
 
@@ -118,12 +119,7 @@ def _pair(pred: FRF | np.ndarray, ref: FRF | np.ndarray, band: tuple[float, floa
     if band is not None:
         if f is None:
             raise ValidationError("band: give freq= (Hz) with plain arrays")
-        try:
-            lo, hi = (float(v) for v in band)
-        except (TypeError, ValueError):
-            raise ValidationError(f"band: expected (fmin, fmax) in Hz, got {band!r}") from None
-        if not (np.isfinite(lo) and np.isfinite(hi)) or hi < lo:
-            raise ValidationError(f"band {lo:g}:{hi:g} Hz is empty or inverted")
+        lo, hi = check_band(band)
         keep = (f >= lo) & (f <= hi)
         if not np.any(keep):
             raise ValidationError(f"band {lo:g}:{hi:g} Hz holds no line "
@@ -304,7 +300,7 @@ class FrequencyEstimate:
 def _in_band(f: np.ndarray, band: tuple[float, float] | None) -> np.ndarray:
     if band is None:
         return np.ones(f.shape, bool)
-    lo, hi = (float(v) for v in band)
+    lo, hi = check_band(band)
     return (f >= lo) & (f <= hi)
 
 

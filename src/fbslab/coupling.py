@@ -288,11 +288,16 @@ class _Sub:
         return set(self.rows) | set(self.cols)
 
 
-def _slice_or_array(idx: np.ndarray) -> slice | np.ndarray:
-    """A contiguous ascending index array as a slice (so that indexing makes a view)."""
-    if idx.size and int(idx[-1]) - int(idx[0]) == idx.size - 1 and np.all(np.diff(idx) == 1):
-        return slice(int(idx[0]), int(idx[-1]) + 1)
-    return idx
+def _slice_or_array(idx: Sequence[int]) -> slice | np.ndarray:
+    """A contiguous ascending index list as a slice (so that indexing makes a view).
+
+    Plain Python on purpose: the lists are short and built once per call, where numpy's
+    per-call overhead on tiny arrays would dominate a block coupling's set-up.
+    """
+    n = len(idx)
+    if n and idx[-1] - idx[0] == n - 1 and all(b - a == 1 for a, b in zip(idx, idx[1:])):
+        return slice(idx[0], idx[-1] + 1)
+    return np.array(idx, dtype=np.intp)
 
 
 @dataclass
@@ -314,11 +319,15 @@ class _Term:
     parts: dict[int, _Part]
 
 
-def _term(pos: np.ndarray, sub: np.ndarray, loc: np.ndarray, coef: float) -> _Term:
-    parts = {}
-    for s in np.unique(sub):
-        m = sub == s
-        parts[int(s)] = _Part(_slice_or_array(pos[m]), _slice_or_array(loc[m]), loc[m])
+def _term(pos: Sequence[int], sub: Sequence[int], loc: Sequence[int], coef: float) -> _Term:
+    """Group the entries ``(pos[k], loc[k])`` of a selection by subsystem ``sub[k]``."""
+    groups: dict[int, tuple[list[int], list[int]]] = {}
+    for p, s, q in zip(pos, sub, loc):
+        g = groups.setdefault(s, ([], []))
+        g[0].append(p)
+        g[1].append(q)
+    parts = {s: _Part(_slice_or_array(ps), _slice_or_array(qs), np.array(qs, dtype=np.intp))
+             for s, (ps, qs) in sorted(groups.items())}
     return _Term(coef, parts)
 
 
@@ -370,25 +379,21 @@ def _accumulate(out: np.ndarray, subs: Sequence[_Sub], rspec: Sequence[_Term],
 def _plain_spec(refs: Sequence[tuple[int, str]], subs: Sequence[_Sub], axis: str) -> list[_Term]:
     """Operator selecting DOFs ``refs`` = [(subsystem, label), ...] on rows or columns."""
     table = [s.rows if axis == "rows" else s.cols for s in subs]
-    sub = np.array([s for s, _ in refs], dtype=int)
-    loc = np.array([table[s][lab] for s, lab in refs], dtype=int)
-    return [_term(np.arange(len(refs)), sub, loc, 1.0)]
+    sub = [s for s, _ in refs]
+    loc = [table[s][lab] for s, lab in refs]
+    return [_term(range(len(refs)), sub, loc, 1.0)]
 
 
 def _boolean_spec(rows: Sequence[tuple[tuple[int, str], tuple[int, str] | None]],
                   subs: Sequence[_Sub], axis: str) -> list[_Term]:
     """Signed Boolean operator of the interface rows ``(u_a - u_b)`` on rows or columns."""
     table = [s.rows if axis == "rows" else s.cols for s in subs]
-    n = len(rows)
-    a_sub = np.array([a[0] for a, _ in rows], dtype=int)
-    a_loc = np.array([table[a[0]][a[1]] for a, _ in rows], dtype=int)
-    terms = [_term(np.arange(n), a_sub, a_loc, 1.0)]
-    with_b = [k for k, (_, b) in enumerate(rows) if b is not None]
+    terms = [_term(range(len(rows)), [a[0] for a, _ in rows],
+                   [table[a[0]][a[1]] for a, _ in rows], 1.0)]
+    with_b = [(k, b) for k, (_, b) in enumerate(rows) if b is not None]
     if with_b:
-        b_sub = np.array([rows[k][1][0] for k in with_b], dtype=int)  # type: ignore[index]
-        b_loc = np.array([table[rows[k][1][0]][rows[k][1][1]] for k in with_b],  # type: ignore[index]
-                         dtype=int)
-        terms.append(_term(np.array(with_b, dtype=int), b_sub, b_loc, -1.0))
+        terms.append(_term([k for k, _ in with_b], [b[0] for _, b in with_b],
+                           [table[b[0]][b[1]] for _, b in with_b], -1.0))
     return terms
 
 
@@ -628,7 +633,10 @@ def _engine(subs: Sequence[_Sub], freq: np.ndarray, out_refs: Sequence[Ref],
     # when the subsystem blocks are added (one write of the output, one read of Y[o, i]).
     H = np.empty((n_f, len(out_refs), len(in_refs)), complex)
     for sl in chunk_lines(n_f, 16 * max(H.shape[1] * H.shape[2], 1), _CACHE_BYTES):
-        np.matmul(YoE[sl], X[sl], out=H[sl])
+        if nE == 1:  # an outer product per line: a broadcast beats 2000 tiny gemm calls
+            np.multiply(YoE[sl], X[sl], out=H[sl])
+        else:
+            np.matmul(YoE[sl], X[sl], out=H[sl])
         _accumulate(H[sl], subs, o_rows, i_cols, sl)
     del YoE, X
     if bound > 1e300 and not np.isfinite(H.sum()):
@@ -640,7 +648,8 @@ def _absmax(a: np.ndarray) -> float:
     """``max(|Re a|, |Im a|)`` (NaN if any entry is not finite); ``|a| <= sqrt(2)`` times it."""
     if not a.size:
         return 0.0
-    return float(np.maximum(np.abs(a.real).max(), np.abs(a.imag).max()))
+    v = np.ascontiguousarray(a).view(np.float64)  # two reductions, no temporary array
+    return float(max(v.max(), -v.min()))
 
 
 def _wrap(freq: np.ndarray, H: np.ndarray, outputs: Sequence[str], inputs: Sequence[str],
@@ -686,11 +695,16 @@ def _check_frfs(frfs: Sequence[Any], names: Sequence[str]) -> None:
 def _label_owner(subs: Sequence[_Sub]) -> dict[str, int]:
     owner: dict[str, int] = {}
     for k, s in enumerate(subs):
-        for lab in list(s.rows) + list(s.cols):
-            j = owner.setdefault(lab, k)
-            if j != k:
-                raise LabelError(f"DOF label {lab!r} appears in both {subs[j].name} and {s.name}; "
-                                 "labels must be unique across subsystems")
+        mine = dict.fromkeys(s.rows, k)
+        mine.update(dict.fromkeys(s.cols, k))
+        n_before = len(owner)
+        owner.update(mine)
+        if len(owner) != n_before + len(mine):  # a label of s was already owned: find it
+            for t in subs[:k]:
+                common = sorted(mine.keys() & (set(t.rows) | set(t.cols)))
+                if common:
+                    raise LabelError(f"DOF label {common[0]!r} appears in both {t.name} and "
+                                     f"{s.name}; labels must be unique across subsystems")
     return owner
 
 
@@ -859,8 +873,7 @@ def couple(
     _check_frfs(subsystems, snames)
     freq = subsystems[0].freq
     quantity = subsystems[0].quantity
-    subs = [_Sub(nm, frf, 1.0, {x: k for k, x in enumerate(frf.outputs)},
-                 {x: k for k, x in enumerate(frf.inputs)}) for nm, frf in zip(snames, subsystems)]
+    subs = [_Sub(nm, frf, 1.0, frf._oidx, frf._iidx) for nm, frf in zip(snames, subsystems)]
     owner = _label_owner(subs)
     rows, blocks = _parse_interfaces(interfaces)
     if not rows:

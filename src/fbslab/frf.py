@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from ._validate import check_band
 from .errors import FRFFileError, LabelError, ValidationError
 
 __all__ = ["FRF", "QUANTITIES", "FORMAT", "VERSION", "atomic_path"]
@@ -253,7 +254,8 @@ class FRF:
         inputs: Iterable[str] | None = None,
         band: tuple[float, float] | None = None,
     ) -> FRF:
-        """A new FRF restricted to some outputs, inputs and a frequency band [fmin, fmax] Hz."""
+        """A new FRF restricted to some outputs, inputs and a frequency band [fmin, fmax] Hz
+        (inclusive; ``0 <= fmin < fmax``, :class:`ValidationError` otherwise)."""
         def as_tuple(labels, default):
             if labels is None:
                 return default
@@ -263,7 +265,7 @@ class FRF:
         data = self.block(outs, ins)
         freq = self._freq
         if band is not None:
-            lo, hi = band
+            lo, hi = check_band(band)
             keep = (freq >= lo) & (freq <= hi)
             if not np.any(keep):
                 raise ValidationError(f"band {lo:g}:{hi:g} Hz holds no line of {self!r}")

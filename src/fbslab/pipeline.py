@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from ._json import dumps
 from .errors import ConfigError, FbslabError
 from .frf import FRF, atomic_path
 from .models import reducer
@@ -129,15 +130,7 @@ def _check_config(cfg: Mapping[str, Any]) -> None:
 
 def _write_json(path: Path, obj: Mapping[str, Any]) -> None:
     with atomic_path(path, ".json") as tmp:
-        tmp.write_text(json.dumps(obj, indent=2, default=_jsonable) + "\n", "utf-8")
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    raise TypeError(f"not JSON-serialisable: {type(x).__name__}")
+        tmp.write_text(dumps(obj), "utf-8")
 
 
 def _noise(cfg: Mapping[str, Any]):

@@ -63,6 +63,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ._json import jsonable as _py
 from .compare import (
     frac,
     match_frequencies,
@@ -139,21 +140,11 @@ def frequency_grid() -> np.ndarray:
 
 
 # ============================================================================ parameters
-def _merge(base: Mapping[str, Any], extra: Mapping[str, Any]) -> dict:
-    out = copy.deepcopy(dict(base))
-    for key, val in extra.items():
-        if isinstance(val, Mapping) and isinstance(out.get(key), Mapping):
-            out[key] = _merge(out[key], val)
-        else:
-            out[key] = copy.deepcopy(val)
-    return out
-
-
 def _params(params: Mapping[str, Any] | None, overrides: Mapping[str, Any] | None = None) -> dict:
     """``params`` (default: the embedded default) deep-merged with ``overrides``, validated."""
     base = reducer.load_parameters() if params is None else copy.deepcopy(dict(params))
     if overrides:
-        base = _merge(base, overrides)
+        base = reducer._deep_merge(base, overrides)
         reducer.derived_parameters(base, "A")
         reducer.derived_parameters(base, "B")
     return base
@@ -466,24 +457,6 @@ def _note_errors(errors: Mapping[str, float]) -> str:
     worst = max(errors.values())
     return (f"coupled FRFs: receptance coupling of the subsystem FRFs; grey band: direct full "
             f"model; max relative error (line-wise Frobenius) {worst:.1e}")
-
-
-def _py(x: Any) -> Any:
-    """numpy scalars/arrays -> plain Python for JSON."""
-    if isinstance(x, dict):
-        return {str(k): _py(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_py(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return [_py(v) for v in x.tolist()]
-    if isinstance(x, np.bool_):
-        return bool(x)
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, float | np.floating):
-        v = float(x)
-        return None if math.isnan(v) else v
-    return x
 
 
 def _curves(configs: Sequence[_Config], results: Mapping[str, tuple[FRF, FRF, float]],

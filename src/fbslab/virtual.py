@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from ._validate import check_number
 from .errors import ValidationError
 from .frf import FRF, QUANTITIES, _validate_freq
 from .models.lumped import LumpedModel
@@ -95,16 +96,6 @@ def frequency_grid(fmin: float, fmax: float, df: float) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- noise models
-def _check_level(name: str, level: Any) -> float:
-    try:
-        x = float(level)
-    except (TypeError, ValueError):
-        raise ValidationError(f"{name}: level={level!r} is not a number") from None
-    if not math.isfinite(x) or x < 0:
-        raise ValidationError(f"{name}: level={level!r} must be finite and >= 0")
-    return x
-
-
 class _Noise:
     """Mixin: ``a + b`` combines noise models (variances add)."""
 
@@ -132,7 +123,7 @@ class RelativeRMSNoise(_Noise):
     level: float = 0.01
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "level", _check_level("RelativeRMSNoise", self.level))
+        object.__setattr__(self, "level", check_number(self.level, "RelativeRMSNoise: level", low=0.0))
 
     def variance(self, H: np.ndarray) -> np.ndarray:
         """Noise variance per line and entry, shape like ``H`` (n_freq, n_out, n_in)."""
@@ -153,7 +144,7 @@ class ProportionalNoise(_Noise):
     level: float = 0.01
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "level", _check_level("ProportionalNoise", self.level))
+        object.__setattr__(self, "level", check_number(self.level, "ProportionalNoise: level", low=0.0))
 
     def variance(self, H: np.ndarray) -> np.ndarray:
         return self.level**2 * np.abs(H) ** 2
@@ -213,7 +204,7 @@ def _dof_factors(labels: Sequence[str], dof_scale: Mapping[str, float] | None) -
     for pat, fac in dof_scale.items():
         if not isinstance(pat, str) or not pat:
             raise ValidationError(f"dof_scale: pattern {pat!r} must be a non-empty string")
-        f = _check_level(f"dof_scale[{pat!r}]", fac)
+        f = check_number(fac, f"dof_scale[{pat!r}]", low=0.0)
         if f <= 0:
             raise ValidationError(f"dof_scale[{pat!r}]={fac!r} must be > 0")
         hit = np.array([pat in lab for lab in labels])
@@ -389,7 +380,7 @@ def measure_h1(
         raise ValidationError(f"quantity: unknown {quantity!r}; expected one of {', '.join(QUANTITIES)}")
     if isinstance(averages, bool) or not isinstance(averages, int | np.integer) or averages < 1:
         raise ValidationError(f"averages: expected an integer >= 1, got {averages!r}")
-    output_noise = _check_level("output_noise", output_noise)
+    output_noise = check_number(output_noise, "output_noise", low=0.0)
     outs = _labels_of(model, outputs, "outputs")
     ins = _labels_of(model, inputs, "inputs")
     df, kline = _line_indices(f)

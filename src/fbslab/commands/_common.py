@@ -1,12 +1,13 @@
-"""Helpers shared by the command-line verbs: parsing of labels, bands and pairs."""
+"""Helpers shared by the command-line verbs: parsing of labels, bands and pairs; file checks."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+from .._validate import check_band
 from ..errors import ValidationError
 
-__all__ = ["parse_band", "parse_labels", "parse_pair", "output_dir"]
+__all__ = ["parse_band", "parse_labels", "parse_pair", "output_dir", "distinct_files"]
 
 
 def parse_labels(text: str | None, what: str) -> list[str] | None:
@@ -30,9 +31,7 @@ def parse_band(text: str | None) -> tuple[float, float] | None:
         lo, hi = float(parts[0]), float(parts[1])
     except ValueError:
         raise ValidationError(f"--band: non-numeric value in {text!r}") from None
-    if not (lo == lo and hi == hi) or lo < 0 or hi <= lo:
-        raise ValidationError(f"--band: {text!r} is empty, inverted or negative")
-    return lo, hi
+    return check_band((lo, hi), "--band")
 
 
 def parse_pair(text: str, what: str) -> tuple[str, str]:
@@ -50,3 +49,13 @@ def output_dir(path: str | Path) -> Path:
         raise ValidationError(f"--out: {p} exists and is not a folder")
     p.mkdir(parents=True, exist_ok=True)
     return p
+
+
+def distinct_files(paths: list[str], what: str = "file") -> None:
+    """Refuse a file named twice (after resolving links and relative paths)."""
+    seen: set[Path] = set()
+    for p in paths:
+        key = Path(p).resolve()
+        if key in seen:
+            raise ValidationError(f"{p}: {what} given twice")
+        seen.add(key)

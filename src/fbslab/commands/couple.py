@@ -6,10 +6,9 @@ import argparse
 import math
 import sys
 import warnings
-from pathlib import Path
 
 from ..errors import ValidationError
-from ._common import parse_labels, parse_pair
+from ._common import distinct_files, parse_labels, parse_pair
 
 NAME = "couple"
 HELP = "couple subsystem FRF files by LM-FBS (rigid interfaces and flexible joints)"
@@ -75,12 +74,7 @@ def run(args: argparse.Namespace) -> int:
     from ..frf import FRF
 
     files = [str(p) for p in args.subsystems]
-    seen: set[Path] = set()
-    for p in files:
-        key = Path(p).resolve()
-        if key in seen:
-            raise ValidationError(f"{p}: subsystem file given twice")
-        seen.add(key)
+    distinct_files(files, "subsystem file")
     interfaces: list = [parse_pair(t, "--interface") for t in args.interface]
     joints = [parse_joint(t) for t in args.joint]
     if not interfaces and not joints:

@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import sys
 import warnings
 from pathlib import Path
-from typing import Any
 
+from .._json import dumps, jsonable
 from ..errors import FbslabError, ValidationError
 from ._common import parse_band
 
@@ -37,18 +35,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="regenerated FRF file (written atomically)")
     parser.add_argument("--summary", required=True, metavar="SUMMARY.json",
                         help="fit summary (written atomically)")
-
-
-def _json_safe(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _json_safe(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_json_safe(v) for v in x]
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if hasattr(x, "item") and not isinstance(x, str):  # numpy scalars
-        return _json_safe(x.item())
-    return x
 
 
 def _check_outputs(inp: Path, out: Path, summary: Path) -> None:
@@ -117,11 +103,11 @@ def run(args: argparse.Namespace) -> int:
         "warnings": [str(w.message) for w in caught],
         "regenerated": "all lines of IN.h5; outside the band the model extrapolates",
     }
-    text = json.dumps(_json_safe(summary), indent=2, allow_nan=False)
+    text = dumps(summary)
     prov = dict(frf.provenance)
     prov.update({"command": "fbslab fit", "fitted_from": str(inp), "band_hz": list(model.band),
                  "modes_hz": [float(f) for f in model.frequencies_hz]})
-    fitted = fitted.with_data(fitted.data, provenance=_json_safe(prov))
+    fitted = fitted.with_data(fitted.data, provenance=jsonable(prov))
     with atomic_path(summary_path, ".json") as tmp:  # removed again if the FRF write fails
         tmp.write_text(text + "\n", encoding="utf-8")
         fitted.write(out)

@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import warnings
-from pathlib import Path
 
+from .._json import dumps
 from ..errors import ValidationError
-from ._common import parse_band, parse_labels, parse_pair
+from ._common import distinct_files, parse_band, parse_labels, parse_pair
 
 NAME = "identify-joint"
 HELP = "identify a joint's stiffness and damping (with standard errors) from FRF files"
@@ -78,12 +77,7 @@ def run(args: argparse.Namespace) -> int:
     from ..joint import identify_joint
 
     files = [str(args.coupled)] + [str(p) for p in args.sub]
-    seen: set[Path] = set()
-    for p in files:
-        key = Path(p).resolve()
-        if key in seen:
-            raise ValidationError(f"{p}: file given twice")
-        seen.add(key)
+    distinct_files(files)
     pairs = [parse_pair(t, "--interface") for t in args.interface]
     band = parse_band(args.band)
     noise = _noise(args.noise)
@@ -107,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
     out = est.to_dict()
     out["files"] = {"coupled": files[0], "subsystems": files[1:]}
     out["command"] = "fbslab identify-joint"
-    text = json.dumps(out, indent=2, allow_nan=False) + "\n"
+    text = dumps(out)
     with atomic_path(args.output, ".json") as tmp:
         tmp.write_text(text, "utf-8")
     for row in out["pairs"]:

@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from .._json import jsonable as _jsonable
 from ..errors import FitError, IllConditionedWarning, ValidationError
 from ..frf import FRF
 from .fit import HUBER_T, MODELS, ParamSpec, fit_direct, quantities
@@ -206,20 +207,6 @@ class JointEstimate:
             ks = np.diag(self.k_std)[k] if self.full else self.k_std[k]
             parts.append(f"{a}={b}: k={kk:.6g}+-{ks:.2g}")
         return f"JointEstimate({self.method}, {self.model}; " + "; ".join(parts) + ")"
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, float) and not np.isfinite(x):
-        return None
-    return x
 
 
 # ====================================================================== band

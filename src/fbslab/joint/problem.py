@@ -36,10 +36,11 @@ from typing import Any
 
 import numpy as np
 
+from .._validate import check_band
 from ..errors import LabelError, ValidationError
 from ..frf import FRF, QUANTITIES
 
-__all__ = ["JointData", "Block", "prepare", "noise_variance", "parse_band"]
+__all__ = ["JointData", "Block", "prepare", "noise_variance"]
 
 #: Variance floor, relative to the mean square of each FRF entry: noise-free data get
 #: round-off-level weights instead of infinite ones.
@@ -294,20 +295,6 @@ def noise_variance(frf: FRF, noise: Any = None, name: str = "FRF") -> tuple[np.n
             v / np.maximum(np.mean(np.abs(H) ** 2, axis=0), 1e-300))))}
 
 
-# ====================================================================== band
-def parse_band(band: Any) -> tuple[float, float] | None:
-    """``(fmin, fmax)`` in Hz, validated (finite, ``0 <= fmin < fmax``), or None."""
-    if band is None:
-        return None
-    try:
-        lo, hi = (float(x) for x in band)
-    except (TypeError, ValueError):
-        raise ValidationError(f"band: expected (fmin, fmax) in Hz, got {band!r}") from None
-    if not (math.isfinite(lo) and math.isfinite(hi)) or lo < 0 or hi <= lo:
-        raise ValidationError(f"band {lo:g}:{hi:g} Hz is empty, inverted, negative or not finite")
-    return lo, hi
-
-
 # ====================================================================== prepare
 def _as_receptance(frf: FRF, var: np.ndarray, keep: np.ndarray) -> tuple[FRF, np.ndarray]:
     sub = FRF(frf.freq[keep], frf.data[keep], frf.outputs, frf.inputs, frf.quantity,
@@ -398,7 +385,7 @@ def prepare(
             raise LabelError(f"{nm[0]}: the coupled FRF has no DOF {lab!r}")
     # ---------------------------------------------------------------- lines and band
     freq = coupled.freq
-    b = parse_band(band)
+    b = check_band(band)
     keep = freq > 0
     if b is not None:
         lo, hi = b

@@ -47,6 +47,7 @@ from typing import Any
 
 import numpy as np
 
+from .._validate import check_number
 from ..errors import ConfigError
 from .assembly import Joint, assemble, two_node
 from .lumped import LumpedModel
@@ -108,10 +109,11 @@ def labels(side: str, ordering: str = "first") -> list[str]:
 
 
 # ---------------------------------------------------------------------------- parameters
-def _deep_merge(base: dict, extra: Mapping) -> dict:
-    out = copy.deepcopy(base)
+def _deep_merge(base: Mapping, extra: Mapping) -> dict:
+    """A deep copy of ``base`` with ``extra`` merged in, nested mappings merged recursively."""
+    out = copy.deepcopy(dict(base))
     for key, val in extra.items():
-        if isinstance(val, Mapping) and isinstance(out.get(key), dict):
+        if isinstance(val, Mapping) and isinstance(out.get(key), Mapping):
             out[key] = _deep_merge(out[key], val)
         else:
             out[key] = copy.deepcopy(val)
@@ -146,23 +148,11 @@ def load_parameters(path: str | Path | None = None,
 
 
 def _positive(value: Any, name: str) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ConfigError(f"parameter {name}: not a number ({value!r})") from None
-    if not math.isfinite(v) or v <= 0:
-        raise ConfigError(f"parameter {name}: must be finite and > 0, got {v}")
-    return v
+    return check_number(value, f"parameter {name}", low=0.0, strict=True, error=ConfigError)
 
 
 def _nonneg(value: Any, name: str) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ConfigError(f"parameter {name}: not a number ({value!r})") from None
-    if not math.isfinite(v) or v < 0:
-        raise ConfigError(f"parameter {name}: must be finite and >= 0, got {v}")
-    return v
+    return check_number(value, f"parameter {name}", low=0.0, error=ConfigError)
 
 
 def derived_parameters(params: Mapping[str, Any], side: str = "A") -> dict[str, float]:
