@@ -43,9 +43,7 @@ def reducer_case(coupling: str, k_theta: float | None = None):
     over = {}
     if k_theta is not None:
         over = {"coupling": {"kramer": {"k_theta": k_theta, "c_theta": 5e-6 * k_theta}}}
-    p = reducer.load_parameters(overrides=over)
-    A, B = reducer.subsystems(p, coupling)
-    return A, B, reducer.full_model(p, coupling), reducer.interface(p, coupling)[1]
+    return reducer.joint_case(reducer.load_parameters(overrides=over), coupling)
 
 
 def exact(case, freq, internal: bool = False):

@@ -134,3 +134,13 @@ def test_parameter_errors(tmp_path):
         r.load_parameters(tmp_path / "none.toml")
     with pytest.raises(ConfigError, match="'elastic'"):
         r.interface(coupling="elastic")
+
+
+def test_joint_case_is_the_reducer_with_its_coupling_joints():
+    case = r.joint_case(coupling="nelson-crandall")
+    A, B, F, J = case
+    assert [(j.a, j.b) for j in J] == [("A.x2", "B.x3"), ("A.y2", "B.y3"),
+                                       ("A.theta22", "B.theta31")]
+    assert set(A.labels) | set(B.labels) == set(F.labels)
+    with pytest.raises(ConfigError, match="rigid coupling has no joint"):
+        r.joint_case(coupling="rigid")

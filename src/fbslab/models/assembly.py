@@ -11,13 +11,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from ..errors import LabelError, ValidationError
 from .lumped import LumpedModel
 
-__all__ = ["Joint", "assemble", "two_node"]
+__all__ = ["Joint", "JointCase", "assemble", "two_node"]
 
 
 def two_node(value: float) -> np.ndarray:
@@ -53,6 +54,16 @@ class Joint:
         """``Z_J(omega)``, complex, shape (n_freq,)."""
         w = np.asarray(omega, dtype=float)
         return self.k + 1j * w * self.c - w**2 * self.m
+
+
+class JointCase(NamedTuple):
+    """A joint-identification case: subsystems ``A`` and ``B``, their assembly through the
+    joints (the ground truth of the coupled FRFs) and the joints (the parameters to find)."""
+
+    A: LumpedModel
+    B: LumpedModel
+    assembled: LumpedModel
+    joints: list[Joint]
 
 
 def assemble(

@@ -32,17 +32,17 @@ Damping, three contributions that add up:
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 import scipy.linalg as sla
 
 from .. import _validate as v
 from ..errors import ValidationError
-from .assembly import Joint, assemble
+from .assembly import Joint, JointCase, assemble
 from .lumped import LumpedModel
 
-__all__ = ["spring_network", "random_network", "joined_networks", "JoinedNetworks"]
+__all__ = ["spring_network", "random_network", "joined_networks"]
 
 
 # ============================================================================ helpers
@@ -362,15 +362,6 @@ def random_network(
     return _model(labs, parts, name, prefix, info)
 
 
-class JoinedNetworks(NamedTuple):
-    """Two subsystems, their assembly through the joints, and the joints (the truth)."""
-
-    A: LumpedModel
-    B: LumpedModel
-    assembled: LumpedModel
-    joints: list[Joint]
-
-
 def joined_networks(
     n: int,
     *,
@@ -380,7 +371,7 @@ def joined_networks(
     joint_damping: tuple[float, float] = (0.5, 5.0),
     prefixes: tuple[str, str] = ("A.", "B."),
     **network_options: Any,
-) -> JoinedNetworks:
+) -> JointCase:
     """Two random networks joined by random spring-dampers: a joint-identification case.
 
     ``A`` and ``B`` are :func:`random_network` s of n DOFs (labels ``A.0 ..``, ``B.0 ..``),
@@ -408,7 +399,7 @@ def joined_networks(
 
     Returns
     -------
-    JoinedNetworks
+    JointCase
         ``(A, B, assembled, joints)``; unpacks like a tuple.
     """
     for key in ("prefix", "labels", "name", "seed"):
@@ -432,4 +423,4 @@ def joined_networks(
     joints = [Joint(A.labels[i], B.labels[j], k=float(kk), c=float(cc))
               for i, j, kk, cc in zip(a, b, k, c)]
     name = f"{A.name}{B.name}" if A.name != B.name else "assembly"
-    return JoinedNetworks(A, B, assemble([A, B], joints=joints, name=name), joints)
+    return JointCase(A, B, assemble([A, B], joints=joints, name=name), joints)

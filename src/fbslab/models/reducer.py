@@ -49,7 +49,7 @@ import numpy as np
 
 from .._validate import check_number
 from ..errors import ConfigError
-from .assembly import Joint, assemble, two_node
+from .assembly import Joint, JointCase, assemble, two_node
 from .lumped import LumpedModel
 
 try:  # Python >= 3.11
@@ -68,6 +68,7 @@ __all__ = [
     "interface",
     "assembled_model",
     "full_model",
+    "joint_case",
     "labels",
 ]
 
@@ -323,6 +324,21 @@ def assembled_model(params: Mapping[str, Any] | None = None,
     A, B = subsystems(params, coupling)
     rigid, joints = interface(params, coupling)
     return assemble([A, B], rigid=rigid, joints=joints, name=f"reducer AB ({coupling})")
+
+
+def joint_case(params: Mapping[str, Any] | None = None, coupling: str = "kramer") -> JointCase:
+    """The reducer as a joint-identification case: subsystems A and B, the full model (ground
+    truth of the coupled FRFs) and the coupling's joints (the parameters to identify).
+
+    ``coupling`` is ``"kramer"`` or ``"nelson-crandall"`` (the rigid coupling has no joint).
+    """
+    _check_coupling(coupling)
+    if coupling == "rigid":
+        raise ConfigError("coupling: the rigid coupling has no joint to identify "
+                          "(kramer or nelson-crandall)")
+    params = load_parameters() if params is None else params
+    A, B = subsystems(params, coupling)
+    return JointCase(A, B, full_model(params, coupling), interface(params, coupling)[1])
 
 
 def full_model(params: Mapping[str, Any] | None = None, coupling: str = "rigid") -> LumpedModel:
