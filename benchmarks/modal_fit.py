@@ -31,30 +31,23 @@ import time  # noqa: E402
 import warnings  # noqa: E402
 
 import numpy as np  # noqa: E402
-import scipy.linalg as sla  # noqa: E402
 
 from fbslab import LumpedModel  # noqa: E402
 from fbslab.modal import fit, lscf_poles, pick_poles  # noqa: E402
 from fbslab.modal.lsfd import ema_constants, lsfd, refine_poles  # noqa: E402
+from fbslab.models import spring_network  # noqa: E402
 from fbslab.virtual import RelativeRMSNoise, frequency_grid, measure  # noqa: E402
 
 REPEAT = 3
 
 
 def network(n: int = 10, zeta: float = 0.015) -> LumpedModel:
-    m = np.linspace(1.0, 2.0, n)
-    K = np.zeros((n, n))
+    """Grounded chain of 10 masses with three cross springs; modal damping ``zeta``."""
     ks = 4e7 * (1 + 0.5 * np.sin(np.arange(n)))
-    K[0, 0] += 2e7
     springs = [(k, k + 1, ks[k]) for k in range(n - 1)] + [(0, 5, 1e7), (2, 8, 2e7), (3, 9, 1.5e7)]
-    for a, b, k in springs:
-        e = np.zeros(n)
-        e[a], e[b] = 1.0, -1.0
-        K += k * np.outer(e, e)
-    M = np.diag(m)
-    w2, phi = sla.eigh(K, M)
-    C = M @ phi @ np.diag(2 * zeta * np.sqrt(w2)) @ phi.T @ M
-    return LumpedModel([f"N.x{k + 1}" for k in range(n)], M, K, C, name="net")
+    return spring_network(np.linspace(1.0, 2.0, n), springs, ground=[(0, 2e7)],
+                          damping_ratio=zeta, labels=[f"N.x{k + 1}" for k in range(n)],
+                          name="net")
 
 
 def best(fn, repeat=REPEAT):

@@ -177,3 +177,15 @@ def test_console_script(tmp_path, files, models):
     assert bad.stderr.strip().splitlines() == [bad.stderr.strip()]
     assert bad.stderr.startswith("error:") and "oops" in bad.stderr
     assert not (tmp_path / "x.h5").exists()
+
+
+def test_python_dash_m_fbslab(tmp_path, files):
+    """``python -m fbslab`` is the console script: same verbs, same exit codes."""
+    bad = subprocess.run([sys.executable, "-m", "fbslab", "couple", *files[:2], "--joint",
+                          "A.3=B.0:k=-1", "-o", str(tmp_path / "x.h5")], capture_output=True,
+                         text=True, timeout=120)
+    assert bad.returncode == 2 and bad.stderr.startswith("error:"), bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1 and not (tmp_path / "x.h5").exists()
+    ok = subprocess.run([sys.executable, "-m", "fbslab", "--help"], capture_output=True,
+                        text=True, timeout=120)
+    assert ok.returncode == 0 and "couple" in ok.stdout

@@ -11,12 +11,12 @@ import warnings
 
 import numpy as np
 import pytest
-import scipy.linalg as sla
 
-from fbslab import FRF, LumpedModel
+from fbslab import FRF, Joint, LumpedModel, assemble
 from fbslab.errors import FitError, LabelError, ValidationError
 from fbslab.modal import ModalModel, PickerOptions, check_grid, fit, fit_each_reference, lscf_poles
-from fbslab.modal.lsfd import ema_constants, lsfd
+from fbslab.modal.lsfd import ema_constants, lsfd, pseudo_pole_test, pseudo_poles
+from fbslab.models import random_network, spring_network
 from fbslab.virtual import RelativeRMSNoise, frequency_grid, measure
 
 try:  # the reducer model is written by the lead; its tests run once it exists
@@ -33,19 +33,11 @@ INPUTS = ["N.x1", "N.x4"]
 
 def network(n: int = 10, zeta: float = ZETA) -> LumpedModel:
     """Grounded chain of 10 masses with three cross springs; modal damping ``zeta``."""
-    m = np.linspace(1.0, 2.0, n)
-    K = np.zeros((n, n))
     ks = 4e7 * (1 + 0.5 * np.sin(np.arange(n)))
-    K[0, 0] += 2e7
     springs = [(k, k + 1, ks[k]) for k in range(n - 1)] + [(0, 5, 1e7), (2, 8, 2e7), (3, 9, 1.5e7)]
-    for a, b, k in springs:
-        e = np.zeros(n)
-        e[a], e[b] = 1.0, -1.0
-        K += k * np.outer(e, e)
-    M = np.diag(m)
-    w2, phi = sla.eigh(K, M)
-    C = M @ phi @ np.diag(2 * zeta * np.sqrt(w2)) @ phi.T @ M
-    return LumpedModel([f"N.x{k + 1}" for k in range(n)], M, K, C, name="net")
+    return spring_network(np.linspace(1.0, 2.0, n), springs, ground=[(0, 2e7)],
+                          damping_ratio=zeta, labels=[f"N.x{k + 1}" for k in range(n)],
+                          name="net")
 
 
 def true_poles(model: LumpedModel) -> np.ndarray:
@@ -482,6 +474,113 @@ def test_fit_refuses_bad_input(net):
               frf.outputs, frf.inputs)
     with pytest.raises(FitError, match="uniformly spaced"):
         fit(bad)
+
+
+# ============================================================ lightly damped, ghosts, pseudo-poles
+def _match(f, fn):
+    """Indices of the true frequencies ``fn`` nearest to each fitted ``f``."""
+    return np.array([int(np.argmin(np.abs(fn - x))) for x in f], int)
+
+
+def test_lightly_damped_random_network_at_quarter_hz():
+    # 12-DOF random network (fbslab.models.random_network, seed 2), non-proportional damping 0.19-2.2 %:
+    # at df = 0.25 Hz the half-power band of the 16.7 Hz mode (0.06 Hz) is a quarter of a line
+    net = random_network(12, seed=2, prefix="N.", cross_springs=3)
+    md = net.modes()
+    fn, zt = md.natural_frequencies_hz, md.damping_ratios
+    lam = true_poles(net)
+    freq = frequency_grid(0.25, 1.15 * fn.max(), 0.25)
+    inputs = [net.labels[0], net.labels[6]]
+    clean = measure(net, freq, inputs=inputs)
+    mm = fit(clean)
+    assert mm.n_modes == fn.size == 12  # all modes in the band, nothing spurious
+    np.testing.assert_allclose(mm.poles, lam[np.argsort(np.abs(lam))], rtol=1e-9)
+    frf = measure(net, freq, inputs=inputs, noise=RelativeRMSNoise(0.01), seed=102)
+    mm = fit(frf)
+    k = _match(mm.frequencies_hz, fn)
+    assert mm.n_modes == 12 and np.unique(k).size == 12
+    assert np.abs(mm.frequencies_hz / fn[k] - 1).max() < 2e-3  # measured 6e-4
+    assert np.abs(mm.damping_ratios / zt[k] - 1).max() < 0.1  # measured 0.022
+
+
+def test_ghost_poles_of_a_hidden_subnetwork_are_residual_poles_not_modes():
+    # a 3-DOF network C hangs on A by a weak spring (1000 N/m against 1e4-1e5 N/m) and only A is
+    # measured: two modes of C leave A's FRFs with peaks < 1e-5 of the largest
+    # (poles nearly cancelled by zeros, like the ghosts of a coupled prediction); they are
+    # stable in the LSCF but insignificant: residual poles, not modes
+    rng = np.random.default_rng(14)  # relative peaks 1e-6.0, 1e-5.7; the 7 seen >= 1e-2.0
+    A = random_network(6, seed=rng, prefix="A.", cross_springs=3)
+    C = random_network(3, seed=rng, prefix="C.", cross_springs=3)
+    net = assemble([A, C], joints=[Joint("A.2", "C.0", k=1000.0)], name="AC")
+    md = net.modes()
+    lam_all = md.eigenvalues
+    sel = np.flatnonzero(lam_all.imag > 0)
+    lam = lam_all[sel]
+    outputs, inputs = list(A.labels), ["A.0", "A.3"]
+    o, i = net.index(outputs), net.index(inputs)
+    peak = np.array([np.abs(np.outer(md.right[o, r], md.left[r, i])).max() / -lam_all[r].real
+                     for r in sel])
+    peak /= peak.max()
+    hidden, seen = lam[peak < 1e-5], lam[peak > 1e-3]
+    assert hidden.size == 2 and seen.size == 7
+    freq = frequency_grid(0.25, 1.15 * md.natural_frequencies_hz.max(), 0.25)
+    mm = fit(measure(net, freq, outputs, inputs))
+    np.testing.assert_allclose(mm.poles, seen[np.argsort(np.abs(seen))], rtol=1e-8)
+    f_hidden = np.sort(np.abs(hidden)) / (2 * np.pi)
+    np.testing.assert_allclose(mm.info["residual_poles_lscf_hz"], f_hidden, rtol=1e-4)
+    ghosts = [c for c in mm.stabilisation.rejected if c["reason"].startswith("insignificant")]
+    np.testing.assert_allclose(sorted(c["frequency_hz"] for c in ghosts), f_hidden, rtol=1e-4)
+    # the ghosts stay in the model: the measured block is regenerated to round-off
+    exact = net.frf(freq, outputs, inputs).data
+    assert np.abs(mm.regenerate(freq).data - exact).max() < 1e-7 * np.abs(exact).max()
+
+
+def test_pseudo_poles_kept_for_a_mode_just_outside_the_band(net):
+    # 100-2000 Hz cuts the 10-DOF network below its 2093 Hz mode (and above 144 Hz): the
+    # pseudo-poles of both edges pay for their parameters, and the in-band poles are exact
+    frf = measure(net, FREQ, inputs=INPUTS)
+    mm = fit(frf, band=(100.0, 2000.0))
+    test = mm.info["pseudo_pole_test"]
+    assert test["lower"]["keep"] and test["upper"]["keep"]
+    assert test["upper"]["gain"] > 1e6 * test["upper"]["penalty"]
+    lam = true_poles(net)
+    f = np.abs(lam) / (2 * np.pi)
+    lam = lam[(f > 100) & (f < 2000)]
+    np.testing.assert_allclose(mm.poles, lam, rtol=1e-8)
+
+
+@needs_reducer
+def test_pseudo_poles_dropped_under_noise_when_no_mode_is_near_the_edges():
+    # subsystem A of the reducer, 100-3500 Hz, 1 % noise: nothing between 3.5 and 33 kHz, and
+    # only the rigid-body mass line below 100 Hz. The pseudo-poles fail the Akaike test and are
+    # left out (kept, they raise the scatter of the 4.7 % damped 2986 Hz mode); the fit is
+    # held against A.modes() over three noise seeds
+    A, _ = reducer.subsystems()
+    freq = frequency_grid(100.0, 3500.0, 1.0)
+    md = A.modes()
+    s = (md.natural_frequencies_hz > 100) & (md.natural_frequencies_hz < 3500)
+    fn, zt = md.natural_frequencies_hz[s], md.damping_ratios[s]
+    ef, ez = [], []
+    for seed in (21, 22, 23):
+        frf = measure(A, freq, inputs=["A.x1", "A.x2", "A.theta22"],
+                      noise=RelativeRMSNoise(0.01), seed=seed)
+        mm = fit(frf)
+        test = mm.info["pseudo_pole_test"]
+        assert not test["upper"]["keep"] and test["upper"]["gain"] < test["upper"]["penalty"]
+        assert mm.n_modes == fn.size == 6
+        assert mm.residual_poles.size == 0  # no pseudo-pole left in the model
+        ef.append(np.abs(mm.frequencies_hz / fn - 1).max())
+        ez.append(np.abs(mm.damping_ratios / zt - 1).max())
+    # measured: f within 9e-5, zeta within 1.9e-3 (with the pseudo-poles: 1.7e-4, 4.8e-3)
+    assert max(ef) < 1.5e-4 and max(ez) < 3e-3
+    # direct call: the same verdict on the refined poles, and noise-free data with a mode just
+    # above the band keeps them (see the test above)
+    H2d = frf.data.reshape(freq.size, -1)
+    Hw = H2d / np.sqrt(np.mean(np.abs(H2d) ** 2, axis=0))
+    sides = {"lower": pseudo_poles(100.0, 3500.0, 1.0, upper=False),
+             "upper": pseudo_poles(100.0, 3500.0, 1.0, lower=False)}
+    direct = pseudo_pole_test(mm.poles, 2 * np.pi * freq, Hw, sides, n_upper=4)
+    assert not direct["upper"]["keep"]
 
 
 # ============================================================================ figure

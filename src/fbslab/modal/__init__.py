@@ -9,9 +9,10 @@ refinement, LSFD residues with residual terms, scaled shapes and FRF regeneratio
 Modules, one job each:
 
 * :mod:`.poles` -- LSCF poles over model orders (sdypy-EMA ``get_poles``), grid checks;
-* :mod:`.picker` -- automatic stabilisation analysis and clustering, rejected candidates;
+* :mod:`.picker` -- automatic stabilisation analysis, clustering, persistence and
+  significance tests, rejected candidates;
 * :mod:`.lsfd` -- residues/residuals for given poles (own basis, sdypy-EMA ``get_constants``),
-  output-error pole refinement;
+  residual pseudo-poles, the significance of a mode, output-error pole refinement;
 * :mod:`.model` -- :class:`ModalModel`: shapes scaled from driving points, regeneration;
 * :mod:`.fit` -- :func:`fit`, the whole pipeline.
 
@@ -23,9 +24,24 @@ line at ``f_upper`` (sacrificial lines); ``get_poles`` assumes lines ``k * df`` 
 otherwise) and loses the modes on a band far from 0 Hz (zoom); ``phi`` is scaled to unit modal
 A, not mass-normalised (``real_shapes``); a 0 Hz rigid-body mode is no pole (lower residual,
 band above 0 Hz); LSCF damping is biased low under noise (output-error refinement).
+
+Coupled-assembly FRFs (many modes, close modes, near pole-zero cancellations): the LSCF order
+scales with the CMIF peak count, a cluster's persistence is counted from its first stable
+order, the "ghost" poles of a coupled prediction are residual poles (significance test), and
+the residual terms include poles just outside the band (LSCF margin, pseudo-poles), so that
+a sub-band fit is as accurate as the full band.
 """
 
-from .fit import DEFAULT_MAX_ORDER, DEFAULT_UPPER_ORDER, band_lines, fit, fit_each_reference
+from .fit import (
+    DEFAULT_MAX_ORDER,
+    DEFAULT_UPPER_ORDER,
+    auto_max_order,
+    band_lines,
+    fit,
+    fit_each_reference,
+    peak_count,
+)
+from .lsfd import pseudo_poles, significance
 from .model import ModalModel, scale_shapes
 from .picker import STATUS, Cluster, PickerOptions, StabilisationResult, pick_poles
 from .poles import LSCFPoles, check_grid, lscf_poles
@@ -34,6 +50,10 @@ __all__ = [
     "fit",
     "fit_each_reference",
     "band_lines",
+    "auto_max_order",
+    "peak_count",
+    "pseudo_poles",
+    "significance",
     "ModalModel",
     "scale_shapes",
     "PickerOptions",

@@ -11,7 +11,11 @@ Pipeline (every step vectorised over the frequency lines):
    band far from 0 Hz is zoomed (:mod:`fbslab.modal.poles`);
 4. automatic stabilisation picking (:mod:`fbslab.modal.picker`);
 5. output-error refinement of the picked poles (:func:`fbslab.modal.lsfd.refine_poles`),
-   which removes the low bias of the LSCF damping under noise;
+   which removes the low bias of the LSCF damping under noise, with the residual terms (mass
+   line, stiffness polynomial, the residual poles, and the pseudo-poles of each band edge);
+   the pseudo-poles of an edge that fail :func:`fbslab.modal.lsfd.pseudo_pole_test` (Akaike
+   criterion: they cost more variance than the bias they remove) are left out and the poles
+   refined again;
 6. residues, lower residual and constant upper residual at the refined poles from sdypy-EMA's
    ``get_constants`` (LSFD), per FRF column, on the data less the higher upper-residual terms
    ``UR_k s^k, k >= 1`` of the joint LSFD (sdypy-EMA has only the constant); by the projection
@@ -36,12 +40,14 @@ from typing import Any
 
 import numpy as np
 
+from .._validate import check_band as _band
 from ..errors import FitError, IllConditionedWarning, ValidationError
 from ..frf import FRF
 from .lsfd import (
     drop_insignificant,
     ema_constants,
     lsfd,
+    pseudo_pole_test,
     pseudo_poles,
     refine_poles,
     significance,
@@ -67,20 +73,6 @@ ORDER_MARGIN = 8
 MAX_AUTO_ORDER = 80
 #: Margin of data (fraction of the band width) given to the LSCF on each side of the band.
 LSCF_MARGIN = 0.05
-
-
-def _band(band: Any) -> tuple[float, float] | None:
-    if band is None:
-        return None
-    try:
-        lo, hi = (float(x) for x in band)
-    except (TypeError, ValueError):
-        raise ValidationError(f"band: expected (fmin, fmax) in Hz, got {band!r}") from None
-    if not (math.isfinite(lo) and math.isfinite(hi)):
-        raise ValidationError(f"band {lo:g}:{hi:g} Hz: not finite")
-    if lo < 0 or hi <= lo:
-        raise ValidationError(f"band {lo:g}:{hi:g} Hz is empty, inverted or negative")
-    return lo, hi
 
 
 def band_lines(freq: np.ndarray, band: tuple[float, float] | None) -> np.ndarray:
@@ -198,7 +190,8 @@ def fit(
         quarter of the band lines.
     lower_residual, upper_residual : bool
         Fit ``-LR/omega^2`` (rigid-body modes, modes below the band) and the upper residual
-        (modes above the band).
+        (modes above the band), each with the pseudo-poles of its edge when they pass
+        :func:`fbslab.modal.lsfd.pseudo_pole_test` (``info["pseudo_pole_test"]``).
     upper_order : int
         Polynomial order in ``s = i omega`` of the upper residual: 0 is sdypy-EMA's constant;
         the default 3 (constant, s, s^2, s^3) also follows the damping and the curvature of the
@@ -261,15 +254,21 @@ def fit(
         max_order, auto_info = auto_max_order(freq, Hw.reshape(n_f, n_out, n_in), n_modes)
     if n_modes is not None and n_modes > max_order:
         raise FitError(f"n_modes={n_modes} exceeds the model order {max_order}")
-    fixed = pseudo_poles(lo, hi, df, lower=lower_residual, upper=upper_residual)
+    # the pseudo-poles of each edge (kept only if they pass pseudo_pole_test, below)
+    sides = {"lower": pseudo_poles(lo, hi, df, lower=lower_residual, upper=False),
+             "upper": pseudo_poles(lo, hi, df, lower=False, upper=upper_residual)}
+    fixed = np.concatenate([sides["lower"], sides["upper"]])
 
     # pole search (LSCF, significance test): the band and a margin of data beyond it
     lmask = lscf_lines(frf.freq, lo, hi)
     freq_l = frf.freq[lmask]
     omega_l = 2 * np.pi * freq_l
     Hl = frf.data[lmask].reshape(freq_l.size, -1) / rms
-    pseudo_l = pseudo_poles(float(freq_l[0]), float(freq_l[-1]), df, lower=lower_residual,
-                            upper=upper_residual)
+    sides_l = {"lower": pseudo_poles(float(freq_l[0]), float(freq_l[-1]), df,
+                                     lower=lower_residual, upper=False),
+               "upper": pseudo_poles(float(freq_l[0]), float(freq_l[-1]), df, lower=False,
+                                     upper=upper_residual)}
+    pseudo_l = np.concatenate([sides_l["lower"], sides_l["upper"]])
     lscf = lscf_poles(freq_l, Hl, max_order, frf.quantity)
     stab = pick_poles(lscf, freq, Hw, frf.quantity, n_modes, opt, lower_residual,
                       min(n_upper, 1), n_upper_significance=n_upper, search_freq=freq_l,
@@ -297,9 +296,26 @@ def fit(
     ghost = np.array([stab.cluster_by_id(c).reason.startswith("insignificant") for c in ids])
     poles = poles0.copy()
     if refine:
-        poles[~ghost], rinfo = refine_poles(poles0[~ghost], omega, H2d, 1.0 / rms, frf.quantity,
-                                            lower_residual, n_upper, zeta_max=opt.zeta_max,
-                                            fixed=np.concatenate([poles0[ghost], fixed]))
+        def run(pseudo):
+            out = poles0.copy()
+            out[~ghost], ri = refine_poles(poles0[~ghost], omega, H2d, 1.0 / rms, frf.quantity,
+                                           lower_residual, n_upper, zeta_max=opt.zeta_max,
+                                           fixed=np.concatenate([poles0[ghost], pseudo]))
+            return out, ri
+
+        poles, rinfo = run(fixed)
+        if fixed.size:
+            # the pseudo-poles of an edge that do not pay for their parameters (Akaike
+            # criterion) are left out, and the poles refined again without them
+            test = pseudo_pole_test(poles, omega, Hw, sides, frf.quantity, lower_residual,
+                                    n_upper)
+            info["pseudo_pole_test"] = test
+            if not all(test[k]["keep"] for k in sides if sides[k].size):
+                fixed = np.concatenate([np.zeros(0, complex)]
+                                       + [sides[k] for k in sides if test[k]["keep"]])
+                pseudo_l = np.concatenate([np.zeros(0, complex)]
+                                          + [sides_l[k] for k in sides if test[k]["keep"]])
+                poles, rinfo = run(fixed)
         rinfo["reverted"] = [int(np.flatnonzero(~ghost)[k]) for k in rinfo["reverted"]]
         rinfo["at_bound"] = [int(np.flatnonzero(~ghost)[k]) for k in rinfo["at_bound"]]
         info["refinement"] = rinfo

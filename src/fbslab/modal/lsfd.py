@@ -18,6 +18,14 @@ not small for a heavily damped mode just above the band (the reducer's 34 kHz co
 zeta = 0.53, gives 3e-3 of max |H| over 100-3500 Hz); ``n_upper = 3`` (s and s^2 terms) brings
 it below 1e-5, ``n_upper = 4`` below 1e-7.
 
+Both are expansions about far-away modes. A mode just outside the band is followed by neither
+(the relative error of ``-LR/omega^2`` is of order ``omega_r / omega``): it needs *residual
+poles*, simple-pole terms with free residues that are not reported as modes: the stable LSCF
+poles just outside the band (from the LSCF margin, see :func:`fbslab.modal.fit.lscf_lines`),
+and fixed pseudo-poles at geometric distances beyond each edge (:func:`pseudo_poles`), kept
+only when they pay for their parameters (:func:`pseudo_pole_test`). Ghost poles (stable but
+insignificant, :func:`significance`) are residual poles too.
+
 The model is linear in (Re R, Im R, LR, UR) for fixed poles: the least-squares frequency-domain
 (LSFD) estimate is one real least-squares problem with all columns as right-hand sides.
 :func:`refine_poles` then minimises the (column-weighted) misfit over the poles as well, by
@@ -38,7 +46,8 @@ from ..frf import QUANTITIES
 from ..models.lumped import chunk_lines
 
 __all__ = ["basis", "lsfd", "ema_constants", "refine_poles", "synthesise", "pseudo_poles",
-           "significance", "drop_insignificant", "prune_pseudo_poles", "PSEUDO_DISTANCES"]
+           "significance", "drop_insignificant", "prune_pseudo_poles", "pseudo_pole_test",
+           "PSEUDO_DISTANCES"]
 
 #: Relative distances of the pseudo-poles from the band edges (see :func:`pseudo_poles`).
 PSEUDO_DISTANCES = 0.02 * 1.7 ** np.arange(7)
@@ -264,6 +273,74 @@ def pseudo_poles(
             wn = 2 * np.pi * f_edge * (1 + sign * d)
             out.append(wn * (-z + 1j * np.sqrt(1 - z * z)))
     return np.asarray(out, complex)
+
+
+def pseudo_pole_test(
+    poles: np.ndarray,
+    omega: np.ndarray,
+    Hw: np.ndarray,
+    sides: dict[str, np.ndarray],
+    quantity: str = "receptance",
+    lower: bool = True,
+    n_upper: int = 1,
+) -> dict[str, dict[str, float]]:
+    """Are the pseudo-poles of each band edge worth their parameters? (Akaike criterion)
+
+    The pseudo-poles remove the bias of the residual terms when modes lie just outside the
+    band, but they cost variance: with 1 % noise on the reducer's subsystem A (100-3500 Hz,
+    nothing between 3.5 and 33 kHz; noise seeds 21-23) they leave the largest frequency and
+    damping errors at 1.7e-4 and 4.8e-3, against 9e-5 and 1.9e-3 without them (the 4.7 %
+    damped 2986 Hz mode is the worst). The pseudo-poles of one edge are kept when the drop
+    of the residual sum of squares they bring, in units of the noise variance of the full
+    model, exceeds the Akaike (AIC) penalty of their parameters (Akaike, "A new look at the
+    statistical model identification", IEEE Trans. Autom. Control 19, 1974)::
+
+        (RSS_without - RSS_with) / sigma^2 > 2 p,   sigma^2 = RSS_with / (N - P)
+
+    with ``p = 2 k n_cols`` real parameters for the ``k`` pseudo-poles of that edge and
+    ``N = 2 n_freq n_cols`` real equations. On noise-free data any real improvement passes.
+    The Schwarz (BIC) penalty ``p ln N`` was tried and rejected: it also dropped the
+    pseudo-poles of a mode 4.6 % above the band (``benchmarks/modal_fit.py``, 1 reference),
+    whose in-band neighbour's damping error then rose from 0.8 % to 2.6 %; AIC keeps them
+    there and drops them on the reducer subsystems as BIC does.
+
+    Parameters
+    ----------
+    poles : ndarray, shape (m,)
+        All the other poles of the model (modes and residual poles).
+    omega : ndarray, shape (n_freq,)
+    Hw : ndarray, shape (n_freq, n_cols)
+        FRFs, columns weighted as in the refinement (unit RMS).
+    sides : dict
+        ``{"lower": pseudo-poles, "upper": pseudo-poles}`` (either may be empty).
+    quantity, lower, n_upper
+        Residual terms of the model.
+
+    Returns
+    -------
+    dict
+        Per side: ``keep`` (bool), ``gain`` ((RSS_without - RSS_with) / sigma^2) and
+        ``penalty`` (2 p).
+    """
+    n_c = Hw.shape[1]
+    allp = np.concatenate([poles] + [v for v in sides.values()])
+    G = basis(allp, omega, quantity, lower, n_upper)
+    rss = float(np.sum(np.abs(_projection_residual(G, Hw)) ** 2))
+    n_eq = 2 * Hw.size
+    dof = max(n_eq - G.shape[1] * n_c, 1)
+    sigma2 = max(rss / dof, 1e-300)
+    out = {}
+    for name, ps in sides.items():
+        if ps.size == 0:
+            out[name] = {"keep": False, "gain": 0.0, "penalty": 0.0}
+            continue
+        rest = np.concatenate([poles] + [v for k, v in sides.items() if k != name])
+        rss_wo = float(np.sum(np.abs(_projection_residual(
+            basis(rest, omega, quantity, lower, n_upper), Hw)) ** 2))
+        gain = (rss_wo - rss) / sigma2
+        penalty = 2.0 * (2 * ps.size * n_c)  # Akaike: 2 per real parameter
+        out[name] = {"keep": bool(gain > penalty), "gain": float(gain), "penalty": float(penalty)}
+    return out
 
 
 def significance(

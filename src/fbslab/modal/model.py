@@ -4,7 +4,12 @@ Receptance of the entry (j, k), fitted block (Ewins, *Modal Testing*, 2nd ed., e
 section 4.4; Heylen, Lammens, Sas, *Modal Analysis Theory and Testing*, ch. 2.3):
 
     H_jk(omega) = sum_r [ R_jkr / (i omega - lambda_r) + conj(R_jkr) / (i omega - conj(lambda_r)) ]
-                  - LR_jk / omega^2 + UR_jk
+                  - LR_jk / omega^2 + sum_k UR_jk,k (i omega)^k + (residual-pole terms)
+
+The residual poles (:attr:`ModalModel.residual_poles`: stable poles that are not modes, e.g.
+ghost poles of a coupled prediction or modes just outside the band, and fixed pseudo-poles
+beyond the band edges) are simple-pole terms like the modes but are residual terms: they
+serve the measured block only, like ``LR`` and ``UR``.
 
 Mode-shape scaling: with complex shapes psi normalised to unit modal A (state-space
 normalisation ``psi^T (2 lambda M + C) psi = 1``), ``R_jkr = psi_jr psi_kr``. A driving-point
@@ -21,9 +26,9 @@ Regeneration (:meth:`ModalModel.regenerate`) of an entry (a, b):
 * measured entry: fitted residues and residual terms (the LSFD model itself);
 * its reciprocal (b, a) measured: the same, by reciprocity ``H_ab = H_ba``;
 * otherwise, from the scaled shapes ``psi_a psi_b``: *no residual terms*. Such an entry misses
-  the rigid-body and below-band mass line (``-LR/omega^2``) and the above-band stiffness line
-  (``UR``): it is accurate near the resonances of the band, and biased towards the band edges
-  and outside the band by the out-of-band modes.
+  the rigid-body and below-band mass line (``-LR/omega^2``), the above-band stiffness line
+  (``UR``) and the residual poles: it is accurate near the resonances of the band, and biased
+  towards the band edges and outside the band by the out-of-band modes.
 """
 
 from __future__ import annotations
