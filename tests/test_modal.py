@@ -602,3 +602,37 @@ def test_stabilisation_chart(noisy_fit, tmp_path):
     assert path.stat().st_size > 10_000
     with pytest.raises(TypeError):
         plot_stabilisation(object())
+
+
+def test_significance_downdate_equals_the_refits(net, monkeypatch):
+    """One QR and a projection per mode (the restricted least-squares identity) give the same
+    significance as one QR refit per mode, on noisy data with residual terms and pseudo-poles,
+    and the refits take over when the design is ill-conditioned."""
+    from fbslab.modal import lsfd as lsfd_mod
+
+    frf = measure(net, FREQ, inputs=INPUTS, noise=RelativeRMSNoise(0.01), seed=5)
+    poles = true_poles(net)
+    fixed = pseudo_poles(1.0, 2500.0, 1.0)
+    H2d = frf.data.reshape(FREQ.size, -1)
+    Hw = H2d / np.sqrt(np.mean(np.abs(H2d) ** 2, axis=0))
+    omega = 2 * np.pi * FREQ
+    ran = []
+    downdate = lsfd_mod._downdated_significance
+    monkeypatch.setattr(lsfd_mod, "_downdated_significance",
+                        lambda *a: ran.append(1) or downdate(*a))
+    fast = lsfd_mod.significance(poles, omega, Hw, "receptance", True, 3, fixed)
+    G = lsfd_mod.basis(np.concatenate([poles, fixed]), omega, "receptance", True, 3)
+    M = poles.size + fixed.size
+    assert ran and downdate(G, Hw, [[0, M]], [omega > 0]) is not None  # the fast path ran
+    monkeypatch.setattr(lsfd_mod, "SIGNIFICANCE_DOWNDATE_COND", 1.0)  # every design "ill-conditioned"
+    slow = lsfd_mod.significance(poles, omega, Hw, "receptance", True, 3, fixed)
+    assert np.all(slow > 0.01)  # every true mode is significant
+    np.testing.assert_allclose(fast, slow, rtol=1e-8, atol=1e-12)
+    # a spurious pole between two modes is insignificant either way
+    extra = np.concatenate([poles, [-2.0 + 2j * np.pi * 700.0]])
+    monkeypatch.setattr(lsfd_mod, "SIGNIFICANCE_DOWNDATE_COND", 1e8)
+    fast = lsfd_mod.significance(extra, omega, Hw, "receptance", True, 3, fixed)
+    monkeypatch.setattr(lsfd_mod, "SIGNIFICANCE_DOWNDATE_COND", 1.0)
+    slow = lsfd_mod.significance(extra, omega, Hw, "receptance", True, 3, fixed)
+    np.testing.assert_allclose(fast, slow, rtol=1e-8, atol=1e-12)
+    assert fast[-1] < 0.1 * fast[:-1].min()

@@ -387,12 +387,69 @@ def significance(
     fixed = np.zeros(0, complex) if fixed is None else np.asarray(fixed, complex)
     m, M = poles.size, poles.size + fixed.size
     G = basis(np.concatenate([poles, fixed]), omega, quantity, lower, n_upper)
-    e0 = np.abs(_projection_residual(G, Hw)) ** 2
-    out = np.zeros(m)
-    for r in range(m):  # one refit per mode (not per line)
+    windows = []
+    for r in range(m):
         wr = abs(poles[r])
         hw = max(SIGNIFICANCE_ZETAS * (-poles[r].real / wr), SIGNIFICANCE_MIN_WINDOW)
-        win = (omega >= wr * (1 - hw)) & (omega <= wr * (1 + hw))
+        windows.append((omega >= wr * (1 - hw)) & (omega <= wr * (1 + hw)))
+    fast = _downdated_significance(G, Hw, [[r, M + r] for r in range(m)], windows)
+    if fast is not None:
+        return fast
+    return _refitted_significance(G, Hw, M, windows)
+
+
+#: Above this condition number of the column-scaled design, :func:`significance` refits
+#: instead of downdating (the downdate's subspace is then known to about ``cond * eps``).
+SIGNIFICANCE_DOWNDATE_COND = 1e8
+
+
+def _downdated_significance(G: np.ndarray, Hw: np.ndarray, groups: list[list[int]],
+                            windows: list[np.ndarray]) -> np.ndarray | None:
+    """:func:`significance` from one QR of the full design (None if it is ill-conditioned).
+
+    With the column-scaled real design ``X = Q R``, ``z = Q^T y`` and ``W = R^-T``, the
+    residual of the least-squares refit without the columns ``g`` is (the restricted
+    least-squares solution ``beta - Sigma_:g Sigma_gg^-1 beta_g``, ``Sigma = (X^T X)^-1``;
+    e.g. Seber & Lee, *Linear Regression Analysis*, 2nd ed., sec. 4.3)::
+
+        e_(-g) = e + Q W_g (W_g^T W_g)^-1 W_g^T z = e + Q U_g U_g^T z
+
+    ``U_g`` an orthonormal basis of the columns ``g`` of ``W``: a projection in the
+    p-dimensional coefficient space per mode instead of a QR of the (2 n_freq, p) design,
+    evaluated on the mode's window only. Agrees with the refit to round-off on
+    well-conditioned designs (``tests/test_modal.py``).
+    """
+    n = Hw.shape[0]
+    P = np.concatenate([G.real, G.imag], axis=0)
+    sc = np.linalg.norm(P, axis=0)
+    sc[sc == 0] = 1.0
+    Q, R = np.linalg.qr(P / sc)
+    sv = np.linalg.svd(R, compute_uv=False)
+    if not sv[-1] > sv[0] / SIGNIFICANCE_DOWNDATE_COND:
+        return None
+    W = np.linalg.solve(R.T, np.eye(R.shape[0]))  # R^-T (p x p; p is small)
+    rhs = np.concatenate([Hw.real, Hw.imag], axis=0)
+    z = Q.T @ rhs
+    e = rhs - Q @ z
+    out = np.zeros(len(groups))
+    for r, (g, win) in enumerate(zip(groups, windows)):
+        rows = np.concatenate([np.flatnonzero(win), n + np.flatnonzero(win)])
+        energy = float(np.sum(rhs[rows] ** 2))
+        if energy == 0:
+            continue
+        U = np.linalg.qr(W[:, g])[0]
+        ew = e[rows] + Q[rows] @ (U @ (U.T @ z))
+        gain = float(np.sum(ew**2) - np.sum(e[rows] ** 2))
+        out[r] = np.sqrt(max(gain, 0.0) / energy)
+    return out
+
+
+def _refitted_significance(G: np.ndarray, Hw: np.ndarray, M: int, windows: list[np.ndarray]
+                           ) -> np.ndarray:
+    """:func:`significance` by one QR refit per mode (robust to a nearly redundant basis)."""
+    e0 = np.abs(_projection_residual(G, Hw)) ** 2
+    out = np.zeros(len(windows))
+    for r, win in enumerate(windows):  # one refit per mode (not per line)
         energy = float(np.sum(np.abs(Hw[win]) ** 2))
         if energy == 0:
             continue
