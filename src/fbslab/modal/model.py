@@ -41,6 +41,7 @@ import numpy as np
 
 from ..errors import FitError, LabelError, ValidationError
 from ..frf import FRF, QUANTITIES, _labels, _validate_freq
+from ..models.lumped import pole_damping, pole_frequency_hz
 from .lsfd import synthesise
 from .picker import StabilisationResult
 
@@ -206,12 +207,12 @@ class ModalModel:
     @property
     def frequencies_hz(self) -> np.ndarray:
         """Undamped natural frequencies ``|lambda_r| / 2 pi`` in Hz, shape (m,)."""
-        return np.abs(self.poles) / (2 * np.pi)
+        return pole_frequency_hz(self.poles)
 
     @property
     def damping_ratios(self) -> np.ndarray:
         """Damping ratios ``-Re(lambda_r) / |lambda_r|``, shape (m,)."""
-        return -self.poles.real / np.abs(self.poles)
+        return pole_damping(self.poles)
 
     @property
     def damped_frequencies_hz(self) -> np.ndarray:

@@ -37,7 +37,7 @@ from scipy.cluster.hierarchy import fcluster, linkage
 
 from ..errors import FitError, ValidationError
 from .lsfd import PSEUDO_SIGNIFICANCE, drop_insignificant, lsfd
-from .poles import LSCFPoles
+from .poles import LSCFPoles, PoleArray
 
 __all__ = ["PickerOptions", "Cluster", "StabilisationResult", "pick_poles", "STATUS"]
 
@@ -160,7 +160,7 @@ class Cluster:
 
 
 @dataclass(frozen=True)
-class StabilisationResult:
+class StabilisationResult(PoleArray):
     """Everything the stabilisation chart shows, and the outcome of the automatic picking.
 
     Attributes
@@ -200,14 +200,6 @@ class StabilisationResult:
     n_discarded: int
     options: PickerOptions = field(default_factory=PickerOptions)
     residual: tuple[int, ...] = ()
-
-    @property
-    def frequency_hz(self) -> np.ndarray:
-        return np.abs(self.pole) / (2 * np.pi)
-
-    @property
-    def damping(self) -> np.ndarray:
-        return -self.pole.real / np.abs(self.pole)
 
     def cluster_by_id(self, cid: int) -> Cluster:
         for c in self.clusters:

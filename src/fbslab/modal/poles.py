@@ -39,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import FitError
+from ..models.lumped import pole_damping, pole_frequency_hz
 
 __all__ = ["LSCFPoles", "check_grid", "lscf_poles", "ZOOM_GAP"]
 
@@ -46,8 +47,24 @@ __all__ = ["LSCFPoles", "check_grid", "lscf_poles", "ZOOM_GAP"]
 ZOOM_GAP = 0.05
 
 
+class PoleArray:
+    """Mixin: ``frequency_hz`` and ``damping`` of a ``pole`` array (rad/s, ``Im > 0``)."""
+
+    pole: np.ndarray
+
+    @property
+    def frequency_hz(self) -> np.ndarray:
+        """Undamped natural frequencies ``|lambda| / 2 pi`` in Hz."""
+        return pole_frequency_hz(self.pole)
+
+    @property
+    def damping(self) -> np.ndarray:
+        """Damping ratios ``-Re(lambda) / |lambda|``."""
+        return pole_damping(self.pole)
+
+
 @dataclass(frozen=True)
-class LSCFPoles:
+class LSCFPoles(PoleArray):
     """Physical-half LSCF poles of every model order, flattened.
 
     Attributes
@@ -65,16 +82,6 @@ class LSCFPoles:
     pole: np.ndarray
     max_order: int
     n_roots: int
-
-    @property
-    def frequency_hz(self) -> np.ndarray:
-        """Undamped natural frequencies ``|lambda| / 2 pi`` in Hz."""
-        return np.abs(self.pole) / (2 * np.pi)
-
-    @property
-    def damping(self) -> np.ndarray:
-        """Damping ratios ``-Re(lambda) / |lambda|``."""
-        return -self.pole.real / np.abs(self.pole)
 
 
 def check_grid(freq: np.ndarray, what: str = "freq") -> float:

@@ -26,7 +26,18 @@ import scipy.linalg as sla
 from ..errors import LabelError, ValidationError
 from ..frf import FRF, QUANTITIES, _labels, _validate_freq
 
-__all__ = ["LumpedModel", "Modes", "chunk_lines"]
+__all__ = ["LumpedModel", "Modes", "chunk_lines", "pole_frequency_hz", "pole_damping"]
+
+def pole_frequency_hz(poles: np.ndarray) -> np.ndarray:
+    """Undamped natural frequencies ``|lambda| / 2 pi`` in Hz of poles ``lambda`` (rad/s)."""
+    return np.abs(poles) / (2 * np.pi)
+
+
+def pole_damping(poles: np.ndarray) -> np.ndarray:
+    """Damping ratios ``-Re(lambda) / |lambda|`` of poles ``lambda`` (rad/s)."""
+    poles = np.asarray(poles)
+    return -poles.real / np.abs(poles)
+
 
 #: Memory budget (bytes) of one chunk of frequency lines in the batched syntheses.
 CHUNK_BYTES = 256 * 2**20
@@ -88,13 +99,13 @@ class Modes:
         """Undamped natural frequencies ``|lambda_r| / 2 pi`` in Hz of the oscillatory modes,
         preceded by one 0 for each rigid-body mode, ascending."""
         lam = self.eigenvalues[self._oscillatory()]
-        return np.concatenate([np.zeros(self.n_rigid), np.abs(lam) / (2 * np.pi)])
+        return np.concatenate([np.zeros(self.n_rigid), pole_frequency_hz(lam)])
 
     @property
     def damping_ratios(self) -> np.ndarray:
         """Damping ratios ``-Re(lambda)/|lambda|`` matching :attr:`natural_frequencies_hz`."""
         lam = self.eigenvalues[self._oscillatory()]
-        return np.concatenate([np.zeros(self.n_rigid), -lam.real / np.abs(lam)])
+        return np.concatenate([np.zeros(self.n_rigid), pole_damping(lam)])
 
     @property
     def damped_frequencies_hz(self) -> np.ndarray:
