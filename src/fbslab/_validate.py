@@ -17,7 +17,7 @@ __all__ = ["check_number", "check_integer", "check_range", "check_band"]
 
 
 def check_number(value: Any, what: str, *, low: float | None = None, strict: bool = False,
-           error: type[ValidationError] = ValidationError) -> float:
+                 error: type[ValidationError] = ValidationError) -> float:
     """``float(value)``, finite and ``>= low`` (``> low`` if ``strict``).
 
     Raises ``error`` (a :class:`ValidationError` subclass) naming ``what``.
