@@ -182,3 +182,15 @@ def test_copy_false_adopts_the_array_and_still_validates():
     assert not np.shares_memory(FRF([1.0, 2.0], frf.data, ["a"], ["b"]).data, H)
     with pytest.raises(ValidationError, match="non-finite"):
         FRF([1.0, 2.0], np.full((2, 1, 1), np.nan + 0j), ["a"], ["b"], copy=False)
+
+
+def test_check_same_lines_names_the_offender():
+    from fbslab.frf import check_same_lines
+
+    a = FRF([1.0, 2.0], np.ones((2, 1, 1)), ["x"], ["x"])
+    b = FRF([1.0, 3.0], np.ones((2, 1, 1)), ["y"], ["y"])
+    check_same_lines([a, a], ["A", "A again"])
+    with pytest.raises(ValidationError, match=r"frequency axes differ: A has 2 lines 1-2 Hz, B"):
+        check_same_lines([a, b], ["A", "B"])
+    with pytest.raises(ValidationError, match="B: expected an fbslab.FRF, got ndarray"):
+        check_same_lines([a, np.ones(2)], ["A", "B"])

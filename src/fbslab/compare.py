@@ -47,7 +47,7 @@ import pandas as pd
 
 from ._validate import check_band
 from .errors import FitError, ValidationError
-from .frf import FRF
+from .frf import FRF, check_same_lines
 
 __all__ = [
     "frac",
@@ -90,11 +90,7 @@ def _pair(pred: FRF | np.ndarray, ref: FRF | np.ndarray, band: tuple[float, floa
     Two FRFs: same lines and quantity required; ``pred`` is taken at ``ref``'s labels.
     """
     if isinstance(pred, FRF) and isinstance(ref, FRF):
-        if not ref.same_axis(pred):
-            raise ValidationError(
-                f"frequency axes differ: prediction has {pred.freq.size} lines "
-                f"{pred.freq[0]:g}-{pred.freq[-1]:g} Hz, reference {ref.freq.size} lines "
-                f"{ref.freq[0]:g}-{ref.freq[-1]:g} Hz")
+        check_same_lines([ref, pred], ["reference", "prediction"])
         if pred.quantity != ref.quantity:
             raise ValidationError(f"quantities differ: prediction holds {pred.quantity}, "
                                   f"reference {ref.quantity}")

@@ -83,7 +83,7 @@ from typing import Any
 import numpy as np
 
 from .errors import IllConditionedWarning, LabelError, SingularInterfaceError, ValidationError
-from .frf import FRF, QUANTITIES, _labels
+from .frf import FRF, QUANTITIES, _labels, check_same_lines
 from .models.assembly import Joint
 from .models.lumped import chunk_lines
 
@@ -676,16 +676,9 @@ def _subsystem_names(subsystems: Sequence[FRF], names: Sequence[str] | None) -> 
 
 def _check_frfs(frfs: Sequence[Any], names: Sequence[str]) -> None:
     """Same axis, same quantity."""
-    for frf, name in zip(frfs, names):
-        if not isinstance(frf, FRF):
-            raise ValidationError(f"{name}: expected an fbslab.FRF, got {type(frf).__name__}")
+    check_same_lines(frfs, names)
     ref, rname = frfs[0], names[0]
     for frf, name in zip(frfs[1:], names[1:]):
-        if not ref.same_axis(frf):
-            raise ValidationError(
-                f"frequency axes differ: {rname} has {ref.freq.size} lines "
-                f"{ref.freq[0]:g}-{ref.freq[-1]:g} Hz, {name} has {frf.freq.size} lines "
-                f"{frf.freq[0]:g}-{frf.freq[-1]:g} Hz")
         if frf.quantity != ref.quantity:
             raise ValidationError(
                 f"mixed quantities: {rname} holds {ref.quantity}, {name} holds {frf.quantity}; "

@@ -26,7 +26,7 @@ import numpy as np
 from ._validate import check_band
 from .errors import FRFFileError, LabelError, ValidationError
 
-__all__ = ["FRF", "QUANTITIES", "FORMAT", "VERSION", "atomic_path"]
+__all__ = ["FRF", "QUANTITIES", "FORMAT", "VERSION", "atomic_path", "check_same_lines"]
 
 FORMAT = "fbslab.frf"
 VERSION = 1
@@ -390,3 +390,23 @@ def _read_labels(ds: Any) -> list[str]:
     for x in arr:
         out.append(x.decode("utf-8") if isinstance(x, bytes | np.bytes_) else str(x))
     return out
+
+
+def check_same_lines(frfs: Sequence[Any], names: Sequence[str]) -> None:
+    """Every item an :class:`FRF`, all on the frequency lines of the first.
+
+    Raises
+    ------
+    ValidationError
+        Naming the item that is not an FRF, or both FRFs and their lines when the axes differ.
+    """
+    for frf, name in zip(frfs, names):
+        if not isinstance(frf, FRF):
+            raise ValidationError(f"{name}: expected an fbslab.FRF, got {type(frf).__name__}")
+    ref, rname = frfs[0], names[0]
+    for frf, name in zip(frfs[1:], names[1:]):
+        if not ref.same_axis(frf):
+            raise ValidationError(
+                f"frequency axes differ: {rname} has {ref.freq.size} lines "
+                f"{ref.freq[0]:g}-{ref.freq[-1]:g} Hz, {name} has {frf.freq.size} lines "
+                f"{frf.freq[0]:g}-{frf.freq[-1]:g} Hz")

@@ -38,7 +38,7 @@ import numpy as np
 
 from .._validate import check_band
 from ..errors import LabelError, ValidationError
-from ..frf import FRF, QUANTITIES
+from ..frf import FRF, QUANTITIES, check_same_lines
 
 __all__ = ["JointData", "Block", "prepare", "noise_variance"]
 
@@ -333,15 +333,7 @@ def prepare(
     if len(nm) != 1 + len(subsystems):
         raise ValidationError(f"names: {len(nm)} names for 1 coupled + {len(subsystems)} "
                               "subsystem FRFs")
-    for frf, name in zip([coupled] + subsystems, nm):
-        if not isinstance(frf, FRF):
-            raise ValidationError(f"{name}: expected an fbslab.FRF, got {type(frf).__name__}")
-    for frf, name in zip(subsystems, nm[1:]):
-        if not coupled.same_axis(frf):
-            raise ValidationError(
-                f"frequency axes differ: {nm[0]} has {coupled.freq.size} lines "
-                f"{coupled.freq[0]:g}-{coupled.freq[-1]:g} Hz, {name} has {frf.freq.size} "
-                f"lines {frf.freq[0]:g}-{frf.freq[-1]:g} Hz")
+    check_same_lines([coupled] + subsystems, nm)
     # ---------------------------------------------------------------- pairs
     if isinstance(pairs, str) or not isinstance(pairs, Sequence) or not pairs:
         raise ValidationError("pairs: expected a non-empty list of (a, b) label pairs")
