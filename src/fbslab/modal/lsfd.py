@@ -356,8 +356,9 @@ def significance(
 
     For mode r: the LSFD (all poles, residual terms, ``fixed`` pseudo-poles) is refitted
     without it (by downdating one QR of the full design, :func:`_downdated_significance`;
-    by true refits when that design is ill-conditioned); the increase of the squared residual over the lines within ``+-
-    max(SIGNIFICANCE_ZETAS * zeta_r, SIGNIFICANCE_MIN_WINDOW)`` (relative) of ``|lambda_r|``,
+    by true refits when that design is ill-conditioned); the increase of the squared
+    residual over the lines within
+    ``+-max(SIGNIFICANCE_ZETAS * zeta_r, SIGNIFICANCE_MIN_WINDOW)`` (relative) of ``|lambda_r|``,
     summed over the FRF columns, divided by the energy of the data over the same lines,
     square-rooted::
 
