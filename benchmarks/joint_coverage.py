@@ -15,7 +15,13 @@ Prints, side by side with the baseline (a plain unweighted least-squares fit of 
 4. the stiffness sweep of the Kramer coupling (k_theta = 1e3 .. 1e7 N m/rad, the paper's cases
    1-3 are 1e4, 5e4, 5e5) with the conditioning of each direct method and the sensitivity of
    the coupled FRF to k;
-5. the information limit when the noise is 1 % of the *receptance* RMS of free-free subsystems.
+5. the information limit when the noise is 1 % of the *receptance* RMS of free-free subsystems;
+6. the coverage table of the error bars on hard cases (``--coverage``: only this table): random
+   networks joined by three spring-dampers, noise on every FRF, per case the share of
+   (seed, pair) with the truth within 1 and 2 standard errors among the pairs declared
+   identifiable, the share declared not identifiable, and the median ``|error| / std``;
+   "pass" when the truth is within 2 std or the pair is declared not identifiable in
+   >= 90 % of them (issue 10's acceptance).
 
 Noise: :class:`fbslab.virtual.RelativeRMSNoise` (std = 1 % of each FRF's RMS over its lines).
 The reducer is measured as accelerance (accelerometers; the receptance RMS of a free-free
@@ -25,6 +31,7 @@ pipeline's grid 2-4000 Hz, df = 2 Hz; the grounded networks as receptance, 0.25-
 Usage::
 
     OMP_NUM_THREADS=1 python benchmarks/joint_coverage.py [--seeds N] [--quick]
+    OMP_NUM_THREADS=1 python benchmarks/joint_coverage.py --coverage [--seeds 50]
 """
 
 from __future__ import annotations
@@ -292,19 +299,108 @@ def table_receptance_limit(seeds: int) -> None:
             print(f"   seed {s}: {type(exc).__name__}: {exc}")
 
 
+COVERAGE_GRID = np.arange(0.5, 200.0 + 1e-9, 1.0)   # Hz, 200 lines
+
+
+def coverage_cases():
+    """(name, case, level, model, pairs scored) of the coverage table.
+
+    ``joined_networks(6, seed=0)``: springs 1e4-1e5 N/m, joints 1e4-1e5 N/m. The hard cases
+    change the first joint (A.5=B.2): 30 x the stiffest spring (3e6 N/m), 1/100 of the
+    softest (100 N/m), 1/10^4 of the softest (1 N/m, barely any effect), and an inertance of
+    0.02 kg or 0.002 kg on every joint (fitted kc, and with model="auto"; noise-free, 0.002
+    kg biases k by 0.4-1.2 %)."""
+    from fbslab import Joint, assemble
+    from fbslab.models.assembly import JointCase
+
+    A, B, _, J = joined_networks(6, seed=0)
+
+    def with_joints(joints):
+        return JointCase(A, B, assemble([A, B], joints=joints), joints)
+
+    def first(k):
+        return with_joints([Joint(J[0].a, J[0].b, k=k, c=J[0].c)] + list(J[1:]))
+
+    mass = with_joints([Joint(j.a, j.b, k=j.k, c=j.c, m=0.02) for j in J])
+    light = with_joints([Joint(j.a, j.b, k=j.k, c=j.c, m=0.002) for j in J])
+    base = with_joints(list(J))
+    return [
+        ("easy, 1 % noise", base, 0.01, "kc", None),
+        ("easy, 5 % noise", base, 0.05, "kc", None),
+        ("stiff joint 30x, 1 %", first(3e6), 0.01, "kc", [0]),
+        ("soft joint 1/100, 1 %", first(1e2), 0.01, "kc", [0]),
+        ("soft joint 1/1e4, 1 %", first(1.0), 0.01, "kc", [0]),
+        ("mass 0.02 kg fitted kc, 1 %", mass, 0.01, "kc", None),
+        ("mass 0.02 kg, model auto, 1 %", mass, 0.01, "auto", None),
+        ("mass 0.002 kg fitted kc, 1 %", light, 0.01, "kc", None),
+        ("mass 0.002 kg, model auto, 1 %", light, 0.01, "auto", None),
+    ]
+
+
+def table_coverage(seeds: int) -> None:
+    print(f"\n6. Coverage of the error bars, {seeds} seeds per case, noise on every FRF "
+          f"(receptance, {COVERAGE_GRID.size} lines {COVERAGE_GRID[0]:g}-{COVERAGE_GRID[-1]:g} "
+          "Hz), forward method")
+    cols = ["case", "n", "k in 1 std", "k in 2 std", "not ident.", "med |err|/std",
+            "c in 2 std", "pass", "s/fit"]
+    widths = [31, 4, 10, 10, 10, 13, 10, 5, 6]
+    print("  " + fmt_row(cols, widths))
+    for name, case, level, model, scored in coverage_cases():
+        J = case[3]
+        kt = np.array([j.k for j in J])
+        ct = np.array([j.c for j in J])
+        idx = list(range(len(J))) if scored is None else scored
+        zk, zc, ident = [], [], []
+        t = 0.0
+        for s in range(seeds):
+            A, B, F, _ = case
+            a, b = [j.a for j in J], [j.b for j in J]
+            noise = virtual.RelativeRMSNoise(level)
+            YC = virtual.measure(F, COVERAGE_GRID, a + b, a + b, noise, seed=s)
+            YA = virtual.measure(A, COVERAGE_GRID, a, a, noise, seed=10_000 + s)
+            YB = virtual.measure(B, COVERAGE_GRID, b, b, noise, seed=20_000 + s)
+            t0 = time.perf_counter()
+            e = identify(YC, YA, YB, J, "forward", model=model)
+            t += time.perf_counter() - t0
+            with np.errstate(divide="ignore", invalid="ignore"):
+                zk.append(np.abs(e.k - kt)[idx] / e.k_std[idx])
+                zc.append(np.abs(e.c - ct)[idx] / e.c_std[idx])
+            ident.append(e.identifiable[idx])
+        zk, zc, ident = (np.concatenate(x) for x in (zk, zc, ident))
+        zk = np.where(np.isfinite(zk), zk, np.inf)
+        ok = ident
+        n = zk.size
+
+        def share(mask):
+            return f"{100 * np.mean(mask):.0f} %" if mask.size else "-"
+
+        good = (~ident) | (zk < 2)
+        print("  " + fmt_row([
+            name, n, share(zk[ok] < 1), share(zk[ok] < 2), share(~ident),
+            f"{np.median(zk[ok]):.2f}" if np.any(ok) else "-", share(zc[ok] < 2),
+            "yes" if np.mean(good) >= 0.9 else "NO", f"{t / seeds:.1f}"], widths), flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=40, help="seeds of the noise tables")
     ap.add_argument("--quick", action="store_true", help="few seeds, for a smoke run")
+    ap.add_argument("--coverage", action="store_true",
+                    help="only the coverage table (section 6)")
     args = ap.parse_args(argv)
     seeds = 5 if args.quick else args.seeds
     t0 = time.perf_counter()
     print("joint identification benchmark --", machine())
+    if args.coverage:
+        table_coverage(seeds)
+        print(f"\ntotal {time.perf_counter() - t0:.0f} s")
+        return 0
     table_noise_free()
     table_noise(seeds)
     table_eiv(max(3, seeds // 4), 10 if args.quick else 30)
     table_sweep(max(3, seeds // 4))
     table_receptance_limit(3)
+    table_coverage(seeds)
     print(f"\ntotal {time.perf_counter() - t0:.0f} s")
     return 0
 

@@ -1,21 +1,23 @@
-"""Benchmark of ``fbslab.modal.fit`` against plain sdypy-EMA, single thread.
+"""Benchmark of ``fbslab.modal.fit`` against sdypy-EMA, single thread, and the acceptance cases
+of issue 11 (hard modal identification), all against exact lumped-model poles.
 
-Cases (10-DOF grounded spring-mass network, modal damping 1.5 %, 1 % noise of each FRF's RMS,
-1 Hz lines, 1-2000 Hz: 9 modes in the band):
+Part 1, speed (two synthesised files, 1 % noise of each FRF's RMS):
 
-* 8 outputs x 1 reference x 2000 lines;
-* 8 outputs x 3 references x 2000 lines (combined fit: references stacked in one LSCF).
+* 12 outputs x 1 input x 15000 lines, accelerance (20-DOF seeded random network, modal
+  damping 1 %);
+* 60 outputs x 3 inputs x 8000 lines, receptance (60-DOF seeded random network, modal damping
+  1 %, band up to 1.1 x its 20th natural frequency).
 
-fbslab: ``fit`` (LSCF orders 1-30 via sdypy-EMA, automatic picking with per-order LSFD shape
-test, output-error pole refinement, LSFD residues via sdypy-EMA get_constants). Its stages are
-timed separately as well.
+fbslab: ``fit(frf, max_order=N)`` (pLSCF with several references, sdypy-EMA's LSCF with one;
+automatic picking, refinement, LSFD). sdypy-EMA: ``Model(...)`` with the references stacked
+as locations, ``get_poles(N)`` and ``get_constants`` at the true frequencies (handed over via
+``select_closest_poles``: what a human clicks), the same N.
 
-Baseline: plain sdypy-EMA with the true natural frequencies handed over by hand (what a human
-would click): ``Model(...)``, ``get_poles()`` (orders 1-30), ``select_closest_poles(true f)``,
-``get_constants()``. It needs the answer as input and inherits the LSCF damping bias and the
-off-by-one of ``select_closest_poles``.
+Part 2, acceptance (``--accept``): close pairs, heavy damping, 30 modes in band, 5 % noise,
+pure noise; found/spurious modes, worst errors on the modes with peak SNR >= 10, and the
+ratio ||measured - truth|| / ||regenerated - truth||.
 
-Run: ``python benchmarks/modal_fit.py`` (sets OMP_NUM_THREADS=1 before importing numpy).
+Run: ``python benchmarks/modal_fit.py [--accept]`` (sets OMP_NUM_THREADS=1 first).
 """
 
 from __future__ import annotations
@@ -27,113 +29,159 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import contextlib  # noqa: E402
 import io  # noqa: E402
+import sys  # noqa: E402
 import time  # noqa: E402
 import warnings  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from fbslab import LumpedModel  # noqa: E402
-from fbslab.modal import fit, lscf_poles, pick_poles  # noqa: E402
-from fbslab.modal.lsfd import ema_constants, lsfd, refine_poles  # noqa: E402
-from fbslab.models import spring_network  # noqa: E402
+from fbslab import FRF  # noqa: E402
+from fbslab.errors import FitError  # noqa: E402
+from fbslab.modal import fit  # noqa: E402
+from fbslab.modal._cases import dense_network, modal_damping, twin_chains  # noqa: E402
+from fbslab.models import LumpedModel, random_network  # noqa: E402
 from fbslab.virtual import RelativeRMSNoise, frequency_grid, measure  # noqa: E402
 
-REPEAT = 3
+
+def network(n: int, zeta: float, seed: int) -> LumpedModel:
+    base = random_network(n, seed=seed)
+    return LumpedModel(base.labels, base.M, base.K, modal_damping(base.M, base.K, zeta),
+                       name=f"net{n}")
 
 
-def network(n: int = 10, zeta: float = 0.015) -> LumpedModel:
-    """Grounded chain of 10 masses with three cross springs; modal damping ``zeta``."""
-    ks = 4e7 * (1 + 0.5 * np.sin(np.arange(n)))
-    springs = [(k, k + 1, ks[k]) for k in range(n - 1)] + [(0, 5, 1e7), (2, 8, 2e7), (3, 9, 1.5e7)]
-    return spring_network(np.linspace(1.0, 2.0, n), springs, ground=[(0, 2e7)],
-                          damping_ratio=zeta, labels=[f"N.x{k + 1}" for k in range(n)],
-                          name="net")
-
-
-def best(fn, repeat=REPEAT):
-    times, out = [], None
-    for _ in range(repeat):
-        t = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t)
-    return min(times), out
-
-
-def errors(f, z, fn, zt):
-    """Modes found / in band, and max relative errors over the true modes that were found."""
-    f, z = np.asarray(f, float), np.asarray(z, float)
-    k = np.array([np.argmin(np.abs(fn - x)) for x in f])
-    ok = np.abs(f / fn[k] - 1) < 0.01
-    found = f"{len(set(k[ok]))}/{fn.size}"
-    if not np.any(ok):
-        return found, "-", "-"
-    return (found, f"{np.max(np.abs(f[ok] / fn[k[ok]] - 1)):.1e}",
-            f"{np.max(np.abs(z[ok] / zt[k[ok]] - 1)):.1e}")
-
-
-def baseline(frf, fn):
+def sdypy_fit(frf: FRF, order: int, fn: np.ndarray):
     from sdypy import EMA
 
-    H = frf.data.reshape(frf.freq.size, -1).T  # references stacked as locations
-    with warnings.catch_warnings(), contextlib.redirect_stderr(io.StringIO()):  # tqdm bars
+    H = frf.data.reshape(frf.freq.size, -1).T
+    with warnings.catch_warnings(), contextlib.redirect_stderr(io.StringIO()):
         warnings.simplefilter("ignore")
-        m = EMA.Model(H, frf.freq, lower=frf.freq[0], upper=frf.freq[-1], pol_order_high=30,
-                      frf_form="receptance")
+        m = EMA.Model(H, frf.freq, lower=frf.freq[0], upper=frf.freq[-1], pol_order_high=order,
+                      frf_form=frf.quantity)
         m.get_poles(show_progress=False)
-        m.select_closest_poles(list(fn), f_window=20)
+        m.select_closest_poles(list(fn), f_window=max(1.0, 0.01 * float(np.median(fn))))
         m.get_constants(f_upper=m.freq[-1])
-    return m.nat_freq, m.nat_xi
+    return np.asarray(m.nat_freq), np.asarray(m.nat_xi)
 
 
-def stages(frf):
-    """Time fbslab's stages on their own (same calls as fit)."""
-    H2d = frf.data.reshape(frf.freq.size, -1)
-    rms = np.sqrt(np.mean(np.abs(H2d) ** 2, axis=0))
-    Hw = H2d / rms
-    w = 2 * np.pi * frf.freq
-    t_lscf, lp = best(lambda: lscf_poles(frf.freq, Hw, 30))
-    t_pick, st = best(lambda: pick_poles(lp, frf.freq, Hw))
-    p0 = np.array([c.pole for c in st.picked_clusters])
-    t_ref, (p, _) = best(lambda: refine_poles(p0, w, H2d, 1 / rms, n_upper=4))
-    t_lsfd, _ = best(lambda: (lsfd(p, w, H2d, n_upper=4), ema_constants(frf.freq, H2d, p)))
-    return t_lscf, t_pick, t_ref, t_lsfd
+def score(f, z, fn, zt, tol=0.01):
+    """(found/in band, spurious, max |df|/f, max |dzeta|/zeta) with a 1 % match window."""
+    f, z = np.asarray(f, float), np.asarray(z, float)
+    if f.size == 0:
+        return f"0/{fn.size}", 0, np.nan, np.nan
+    k = np.array([np.argmin(np.abs(f - x)) for x in fn])
+    ok = np.abs(f[k] / fn - 1) < tol
+    spurious = f.size - len(set(k[ok]))
+    return (f"{len(set(k[ok]))}/{fn.size}", spurious,
+            float(np.max(np.abs(f[k[ok]] / fn[ok] - 1))) if ok.any() else np.nan,
+            float(np.max(np.abs(z[k[ok]] / zt[ok] - 1))) if ok.any() else np.nan)
 
 
-def main() -> None:
-    model = network()
-    freq = frequency_grid(1.0, 2000.0, 1.0)
+def speed() -> None:
+    cases = []
+    m1 = network(20, 0.01, 3)
+    f1 = m1.modes().natural_frequencies_hz
+    freq1 = np.linspace(0, 1.1 * f1.max(), 15001)[1:]
+    df = freq1[1] - freq1[0]
+    freq1 = df * np.arange(1, 15001)
+    cases.append(("12 x 1 x 15000 accel", m1, freq1, m1.labels[:12], [m1.labels[0]],
+                  "accelerance"))
+    m2 = network(60, 0.01, 4)
+    f2 = m2.modes().natural_frequencies_hz
+    fmax = 1.1 * f2[19]
+    freq2 = (fmax / 8000) * np.arange(1, 8001)
+    cases.append(("60 x 3 x 8000 recep", m2, freq2, m2.labels, [m2.labels[k] for k in (0, 20, 40)],
+                  "receptance"))
+    print(f"modal fit speed, OMP_NUM_THREADS={os.environ['OMP_NUM_THREADS']}, 1 % noise, one run")
+    print(f"{'case':<22}{'order':>6}{'fbslab':>9}{'modes':>8}{'spur':>5}{'f err':>9}{'z err':>9}"
+          f" | {'sdypy':>8}{'modes':>8}{'f err':>9}{'z err':>9}")
+    for name, m, freq, outs, ins, q in cases:
+        frf = measure(m, freq, outs, ins, noise=RelativeRMSNoise(0.01), seed=1, quantity=q)
+        md = m.modes()
+        sel = md.natural_frequencies_hz < freq[-1]
+        fn, zt = md.natural_frequencies_hz[sel], md.damping_ratios[sel]
+        t = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            mm = fit(frf)
+        t_f = time.perf_counter() - t
+        order = int(mm.info["max_order"])
+        a = score(mm.frequencies_hz, mm.damping_ratios, fn, zt)
+        t = time.perf_counter()
+        bf, bz = sdypy_fit(frf, order, fn)
+        t_s = time.perf_counter() - t
+        b = score(bf, bz, fn, zt)
+        print(f"{name:<22}{order:>6}{t_f:>8.1f}s{a[0]:>8}{a[1]:>5}{a[2]:>9.1e}{a[3]:>9.1e}"
+              f" | {t_s:>7.1f}s{b[0]:>8}{b[2]:>9.1e}{b[3]:>9.1e}", flush=True)
+    print("sdypy-EMA is given the true frequencies (select_closest_poles); fbslab is not.")
+
+
+def peak_snr(model, frf, level):
+    """Per true mode: max over the FRFs of |H_exact(f_r)| / noise std (level * RMS)."""
     md = model.modes()
-    sel = (md.natural_frequencies_hz > 1) & (md.natural_frequencies_hz < 2000)
-    fn, zt = md.natural_frequencies_hz[sel], md.damping_ratios[sel]
-    outputs = [f"N.x{k}" for k in (1, 2, 3, 4, 6, 7, 8, 10)]
-    cases = [("8 out x 1 ref", ["N.x1"]), ("8 out x 3 ref", ["N.x1", "N.x4", "N.x8"])]
-    measure(model, freq[:50], outputs, ["N.x1"])  # warm-up (imports sdypy, matplotlib)
-    fit(measure(model, freq[:400], outputs, ["N.x1"]), max_order=10)
+    exact = model.frf(frf.freq, frf.outputs, frf.inputs, quantity=frf.quantity).data
+    sig = level * np.sqrt(np.mean(np.abs(exact) ** 2, axis=0))
+    fn = md.natural_frequencies_hz
+    k = np.clip(np.searchsorted(frf.freq, fn), 0, frf.freq.size - 1)
+    return np.max(np.abs(exact[k]) / sig[None], axis=(1, 2)), exact
+
+
+def accept() -> None:
     rows = []
-    for name, inputs in cases:
-        frf = measure(model, freq, outputs, inputs, noise=RelativeRMSNoise(0.01), seed=1)
-        t_fit, mm = best(lambda frf=frf: fit(frf))
-        t_base, (bf, bz) = best(lambda frf=frf: baseline(frf, fn))
-        t_lscf, t_pick, t_ref, t_lsfd = stages(frf)
-        found, ef, ez = errors(mm.frequencies_hz, mm.damping_ratios, fn, zt)
-        bfound, bf_, bz_ = errors(bf, bz, fn, zt)
-        rows.append((name, t_fit, t_lscf, t_pick, t_ref, t_lsfd, found, ef, ez, t_base, bfound,
-                     bf_, bz_))
-    print(f"modal fit benchmark, OMP_NUM_THREADS={os.environ['OMP_NUM_THREADS']}, best of {REPEAT}, "
-          f"1 % noise, {freq.size} lines, {fn.size} modes in band")
-    hdr = (f"{'case':<15}{'fbslab fit':>11}{'LSCF':>7}{'pick':>7}{'refine':>8}{'LSFD':>7}"
-           f"{'modes':>7}{'f err':>9}{'zeta err':>10} | {'sdypy':>7}{'modes':>7}{'f err':>9}"
-           f"{'zeta err':>10}")
-    print(hdr)
-    print("-" * len(hdr))
+    tw = twin_chains(3, 0.005, 0.005)
+    f_tw = frequency_grid(1.0, 600.0, 0.25)
+    heavy = dense_network(10, 0.10, seed=5)
+    dense = dense_network(30, 0.01, seed=7)
+    cases = [
+        ("pairs 0.5 %, 2 refs, 1 %", tw, f_tw, ["L.x1", "R.x1"], 0.01),
+        ("pairs 0.5 %, 1 ref, 1 %", tw, f_tw, ["L.x1"], 0.01),
+        ("pairs 0.5 %, 2 refs, 5 %", tw, f_tw, ["L.x1", "R.x1"], 0.05),
+        ("zeta 10 %, 2 refs, 1 %", heavy, None, [heavy.labels[0], heavy.labels[5]], 0.01),
+        ("30 modes, 3 refs, 1 %", dense, None, [dense.labels[k] for k in (0, 10, 20)], 0.01),
+        ("30 modes, 3 refs, 5 %", dense, None, [dense.labels[k] for k in (0, 10, 20)], 0.05),
+    ]
+    for name, m, freq, ins, level in cases:
+        if freq is None:
+            fmax = 1.1 * m.modes().natural_frequencies_hz.max()
+            freq = (fmax / 4000) * np.arange(1, 4001)
+        frf = measure(m, freq, m.labels, ins, noise=RelativeRMSNoise(level), seed=3)
+        snr, exact = peak_snr(m, frf, level)
+        md = m.modes()
+        fn, zt = md.natural_frequencies_hz, md.damping_ratios
+        t = time.perf_counter()
+        with warnings.catch_warnings(record=True) as w:
+            warnings.simplefilter("always")
+            mm = fit(frf)
+        t = time.perf_counter() - t
+        strong = snr >= 10
+        a = score(mm.frequencies_hz, mm.damping_ratios, fn[strong], zt[strong])
+        spur = mm.n_modes - len({int(np.argmin(np.abs(fn - x))) for x in mm.frequencies_hz
+                                 if np.min(np.abs(fn / x - 1)) < 0.01})
+        reg = mm.regenerate(frf.freq, frf.outputs, frf.inputs, quantity=frf.quantity).data
+        gain = np.linalg.norm(frf.data - exact) / np.linalg.norm(reg - exact)
+        rows.append((name, a[0], spur, a[2], a[3], gain, len(mm.info.get("unresolved", [])),
+                     len(w), t))
+    rng = np.random.default_rng(0)
+    fq = frequency_grid(1.0, 1000.0, 1.0)
+    for n_in in (1, 3):
+        H = rng.standard_normal((fq.size, 4, n_in)) + 1j * rng.standard_normal((fq.size, 4, n_in))
+        frf = FRF(fq, H, [f"o{k}" for k in range(4)], [f"i{k}" for k in range(n_in)])
+        try:
+            n = fit(frf).n_modes
+        except FitError:
+            n = 0
+        rows.append((f"pure noise, {n_in} ref", "-", n, np.nan, np.nan, np.nan, 0, 0, 0.0))
+    print(f"{'case':<28}{'found':>7}{'spur':>5}{'f err':>9}{'z err':>9}{'gain':>7}{'unres':>6}"
+          f"{'warn':>5}{'time':>7}")
     for r in rows:
-        print(f"{r[0]:<15}{r[1]:>10.3f}s{r[2]:>6.3f}s{r[3]:>6.3f}s{r[4]:>7.3f}s{r[5]:>6.3f}s"
-              f"{r[6]:>7}{r[7]:>9}{r[8]:>10} | {r[9]:>6.3f}s{r[10]:>7}{r[11]:>9}{r[12]:>10}")
-    print("fbslab: automatic (no frequencies given); sdypy: Model + get_poles(30) + "
-          "select_closest_poles(the true frequencies) + get_constants.")
-    print("errors: max relative over the true modes found (within 1 %); LSCF/pick/refine/LSFD: "
-          "fbslab's stages timed alone.")
+        print(f"{r[0]:<28}{r[1]:>7}{r[2]:>5}{r[3]:>9.1e}{r[4]:>9.1e}{r[5]:>7.1f}{r[6]:>6}"
+              f"{r[7]:>5}{r[8]:>6.1f}s", flush=True)
+    print("found: modes with peak SNR >= 10 found (1 % window); errors over those; spur: "
+          "reported modes matching no true mode; gain: ||meas - truth|| / ||regen - truth||; "
+          "unres: bands warned as unresolved.")
 
 
 if __name__ == "__main__":
-    main()
+    if "--accept" in sys.argv:
+        accept()
+    else:
+        speed()

@@ -8,9 +8,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import coupling_tol
 
 from fbslab import FRF, Joint, LumpedModel, assemble
 from fbslab.cli import main
+from fbslab.coupling import couple
 
 FREQ = np.linspace(1.0, 120.0, 60)
 
@@ -46,8 +48,16 @@ def files(tmp_path, models):
     return paths
 
 
-def rel(H: np.ndarray, R: np.ndarray) -> float:
-    return float(np.abs(H - R).max() / np.abs(R).max())
+def assert_exact(H: FRF, models, assembled, interfaces) -> None:
+    """``H`` equals the assembled model's direct solve within round-off times the conditioning
+    (tests/conftest.py ``coupling_tol``, line by line; relative to each line's largest value)."""
+    Y = [m.frf(FREQ) for m in models]
+    cond = couple(Y, interfaces, outputs=[Y[0].outputs[0]], inputs=[Y[0].inputs[0]],
+                  return_info=True)[1].cond
+    ref = assembled.frf(FREQ, H.outputs, H.inputs).data
+    yc = np.abs(assembled.frf(FREQ).data).max(axis=(1, 2))
+    err = np.abs(H.data - ref).reshape(FREQ.size, -1).max(axis=1)
+    assert np.all(err <= coupling_tol(assembled, models, FREQ, cond) * yc)
 
 
 def run_cli(argv, capsys):
@@ -68,8 +78,8 @@ def test_couple_three_files_rigid_and_joint(tmp_path, files, models, capsys):
     labels = [lab for m in models for lab in m.labels]
     assert list(H.outputs) == labels and list(H.inputs) == labels
     joints = [Joint("B.2", "C.0", k=4e4, c=3.5, m=0.01), Joint("A.1", "C.2", k=2e4)]
-    ref = assemble(list(models), rigid=[("A.3", "B.0")], joints=joints).frf(FREQ, labels, labels)
-    assert rel(H.data, ref.data) < 1e-10
+    asm = assemble(list(models), rigid=[("A.3", "B.0")], joints=joints)
+    assert_exact(H, models, asm, [("A.3", "B.0"), *joints])
     prov = H.provenance
     assert prov["command"] == "fbslab couple"
     assert prov["files"] == files
@@ -85,8 +95,8 @@ def test_couple_subset(tmp_path, files, models, capsys):
     assert code == 0, err
     H = FRF.read(out)
     assert H.outputs == ("B.2", "A.0") and H.inputs == ("A.1",)
-    ref = assemble(list(models[:2]), rigid=[("A.3", "B.0")]).frf(FREQ, ["B.2", "A.0"], ["A.1"])
-    assert rel(H.data, ref.data) < 1e-10
+    assert_exact(H, models[:2], assemble(list(models[:2]), rigid=[("A.3", "B.0")]),
+                 [("A.3", "B.0")])
 
 
 def _bad(tmp_path, files, extra, capsys, match):
@@ -167,9 +177,8 @@ def test_console_script(tmp_path, files, models):
     proc = subprocess.run([str(exe), "couple", *files[:2], "--joint", "A.3=B.0:k=3e4,c=2",
                            "-o", str(out)], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
-    ref = assemble(list(models[:2]), joints=[Joint("A.3", "B.0", k=3e4, c=2)])
-    H = FRF.read(out)
-    assert rel(H.data, ref.frf(FREQ, H.outputs, H.inputs).data) < 1e-10
+    joint = Joint("A.3", "B.0", k=3e4, c=2)
+    assert_exact(FRF.read(out), models[:2], assemble(list(models[:2]), joints=[joint]), [joint])
     bad = subprocess.run([str(exe), "couple", *files[:2], "--joint", "A.3=B.0:k=oops",
                           "-o", str(tmp_path / "x.h5")], capture_output=True, text=True,
                          timeout=120)
@@ -189,3 +198,89 @@ def test_python_dash_m_fbslab(tmp_path, files):
     ok = subprocess.run([sys.executable, "-m", "fbslab", "--help"], capture_output=True,
                         text=True, timeout=120)
     assert ok.returncode == 0 and "couple" in ok.stdout
+
+
+def test_streamed_file_equals_the_in_memory_coupling(tmp_path, files, models, capsys,
+                                                      monkeypatch):
+    """The verb streams the result to the file in chunks of lines (here 7 lines a chunk):
+    the file holds what ``couple`` returns, line for line."""
+    import fbslab.coupling._lmfbs as lmfbs
+
+    monkeypatch.setattr(lmfbs, "STREAM_CHUNK_BYTES", 7 * 16 * 10 * 10)
+    out = tmp_path / "ABC.h5"
+    inter = ["--interface", "A.3=B.0", "--joint", "B.2=C.0:k=4e4,c=3.5", "--joint",
+             "A.1=C.2:k=2e4"]
+    code, _, err = run_cli(["couple", *files, *inter, "-o", str(out)], capsys)
+    assert code == 0, err
+    H = FRF.read(out)
+    Y = [FRF.read(p) for p in files]
+    ref = couple(Y, [("A.3", "B.0"), Joint("B.2", "C.0", k=4e4, c=3.5), Joint("A.1", "C.2", k=2e4)])
+    assert H.outputs == ref.outputs and H.inputs == ref.inputs
+    # the same arithmetic on each line, whatever the chunk (a few ulps of slack for BLAS
+    # kernels that depend on the buffer's alignment)
+    np.testing.assert_allclose(H.data, ref.data, rtol=0,
+                               atol=8 * np.finfo(float).eps * np.abs(ref.data).max())
+
+
+def test_result_too_big_for_memory_is_refused(tmp_path, files, capsys, monkeypatch):
+    """Before computing: one ``error:`` line with the bytes needed and available, naming
+    --outputs/--inputs; nothing written. FBSLAB_MEMORY overrides MemAvailable."""
+    out = tmp_path / "big.h5"
+    # inputs: 3 files of 60 lines x 3-4 DOFs squared (31.9 KiB, read: 46.9 KiB); the result is
+    # 60 x 10 x 10 x 16 B = 93.8 KiB, streamed in one chunk here
+    for budget, what, hint in (("2K", "reading 3 subsystem files", "smaller files"),
+                               ("64K", "60 lines x 10 outputs x 10 inputs", "--outputs/--inputs")):
+        monkeypatch.setenv("FBSLAB_MEMORY", budget)
+        code, _, err = run_cli(["couple", *files, "--interface", "A.3=B.0", "-o", str(out)],
+                               capsys)
+        assert code == 2
+        line = err.strip()
+        assert line.startswith("error:") and len(line.splitlines()) == 1, err
+        assert what in line and "needs" in line and f"{budget[:-1]} KiB available" in line, line
+        assert hint in line, line
+        assert not out.exists() and not list(tmp_path.glob(".big.h5*"))
+    # with room enough, the same command succeeds
+    monkeypatch.setenv("FBSLAB_MEMORY", "1G")
+    code, _, err = run_cli(["couple", *files, "--interface", "A.3=B.0", "-o", str(out)],
+                           capsys)
+    assert code == 0, err
+
+
+def test_streaming_failure_leaves_nothing(tmp_path, files, capsys, monkeypatch):
+    """A failure in the middle of the stream: no file, no temporary, the old output intact."""
+    import fbslab.coupling as fc
+    import fbslab.coupling._lmfbs as lmfbs
+    from fbslab.errors import SingularInterfaceError
+
+    monkeypatch.setattr(lmfbs, "STREAM_CHUNK_BYTES", 5 * 16 * 7 * 7)
+    calls = {"n": 0}
+    real = fc._Solution.fill
+
+    def failing(self, out, lines):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise SingularInterfaceError("coupling: injected failure at chunk 3")
+        return real(self, out, lines)
+
+    monkeypatch.setattr(fc._Solution, "fill", failing)
+    out = tmp_path / "keep.h5"
+    out.write_bytes(b"precious")
+    code, _, err = run_cli(["couple", *files[:2], "--interface", "A.3=B.0", "-o", str(out)],
+                           capsys)
+    assert code == 2 and "injected failure" in err
+    assert out.read_bytes() == b"precious"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["A.h5", "B.h5", "C.h5", "keep.h5"]
+
+
+@pytest.mark.parametrize("suffix", [".uff", ".csv"])
+def test_output_in_a_foreign_format_is_written_by_its_writer(tmp_path, files, capsys, suffix):
+    """``-o X.uff`` / ``-o X.csv``: coupled in memory and written by the universal-file / CSV
+    writer (the streamed path writes HDF5 only); read back, the file holds the coupling
+    (binary-exact for CSV, to the 12 printed digits of ASCII dataset 58)."""
+    out = tmp_path / f"AB{suffix}"
+    code, _, err = run_cli(["couple", *files[:2], "--interface", "A.3=B.0", "-o", str(out)], capsys)
+    assert code == 0, err
+    ref = couple([FRF.read(p) for p in files[:2]], [("A.3", "B.0")])
+    H = FRF.read(out)
+    assert H.outputs == ref.outputs and H.inputs == ref.inputs
+    np.testing.assert_allclose(H.data, ref.data, rtol=5e-11 if suffix == ".uff" else 1e-15)

@@ -61,6 +61,13 @@ def test_identify_joint_writes_joint_json(files, capsys):
     assert doc["noise"][str(files / "AB.h5")]["source"] == "provenance"
     assert doc["files"]["subsystems"] == [str(files / "A.h5"), str(files / "B.h5")]
     assert set(doc["condition"]) >= {"max", "median", "worst_line_hz"}
+    # the verdicts (issue 10): identifiable with no reason, diagnostics, adequacy tests
+    assert pair["identifiable"] is True and pair["reason"] is None
+    assert pair["diagnostics"]["deviance_rigid"] > 3.84
+    assert pair["diagnostics"]["deviance_released"] > 3.84
+    ad = doc["adequacy"]
+    assert ad["model_used"] == "kc" and ad["noise_source"] == "provenance"
+    assert ad["adequate"] is True and 0 <= ad["chi2_p"] <= 1
 
 
 def test_method_band_and_model_options(files, capsys):
@@ -144,3 +151,82 @@ def test_failure_leaves_existing_output_untouched(files, capsys):
     target.write_text("previous\n")
     run_fail(args(files, "--band", "5000:6000", out="keep.json"), capsys)
     assert target.read_text() == "previous\n"
+
+
+def test_model_auto_keeps_kc_without_inertance(files, capsys):
+    assert main(args(files, "--model", "auto", out="ja.json")) == 0
+    doc = json.loads((files / "ja.json").read_text())
+    assert doc["model"] == "kc" and doc["adequacy"]["model_requested"] == "auto"
+    assert doc["adequacy"]["inertance_p"] > 1e-3
+    run_fail(args(files, "--model", "auto", "--method", "in-situ", out="bad.json"), capsys)
+    assert not (files / "bad.json").exists()
+
+
+def test_not_identifiable_pair_is_named(tmp_path, capsys):
+    """A 1 N/m joint between 1e4-1e5 N/m networks: JOINT.json says identifiable false with
+    the reason, a warning names the pair, the other pair is unaffected."""
+    from fbslab import Joint, assemble
+    from fbslab.models import random_network
+
+    rng = np.random.default_rng(3)
+    A = random_network(4, seed=rng, prefix="A.")
+    B = random_network(4, seed=rng, prefix="B.")
+    J = [Joint("A.1", "B.2", k=1.0, c=1.0), Joint("A.3", "B.0", k=4e4, c=2.0)]
+    AB = assemble([A, B], joints=J)
+    f = np.arange(1.0, 200.0 + 1e-9, 2.0)
+    nz = virtual.RelativeRMSNoise(0.01)
+    a, b = ["A.1", "A.3"], ["B.2", "B.0"]
+    virtual.measure(AB, f, a + b, a + b, nz, seed=0).write(tmp_path / "AB.h5")
+    virtual.measure(A, f, a, a, nz, seed=1).write(tmp_path / "A.h5")
+    virtual.measure(B, f, b, b, nz, seed=2).write(tmp_path / "B.h5")
+    argv = ["identify-joint", "--coupled", str(tmp_path / "AB.h5"), "--sub",
+            str(tmp_path / "A.h5"), "--sub", str(tmp_path / "B.h5"), "--interface", "A.1=B.2",
+            "--interface", "A.3=B.0", "-o", str(tmp_path / "J.json")]
+    assert main(argv) == 0
+    cap = capsys.readouterr()
+    assert "warning: joint A.1=B.2: not identifiable" in cap.err
+    assert "A.3=B.0: not identifiable" not in cap.err
+    assert "not identifiable" in cap.out
+    doc = json.loads((tmp_path / "J.json").read_text())
+    p0, p1 = doc["pairs"]
+    assert p0["identifiable"] is False and "released" in p0["reason"]
+    assert p1["identifiable"] is True and p1["reason"] is None
+    assert {"k", "c", "k_std", "c_std"} <= set(p0)
+
+
+def test_big_files_are_refused_before_reading(tmp_path, capsys, monkeypatch):
+    """FBSLAB_MEMORY=1M: three files of 40000 lines (1.28 MB of /H each) need more than 1 MiB
+    (the working factor times their /H sizes, from the headers): one error line naming the
+    bytes and the way out (--band), exit 2, nothing read and nothing written."""
+    from fbslab.commands.fit import READ_FACTOR
+    from fbslab.commands.identify_joint import IDENTIFY_WORKING_FACTOR, identify_memory_bytes
+
+    f = np.arange(1, 40_001) * 0.1
+    names = {"AB": (["A.1", "B.1"], ["A.1"]), "A": (["A.1", "A.2"], ["A.1"]),
+             "B": (["B.1", "B.2"], ["B.1"])}
+    for name, (o, i) in names.items():
+        FRF(f, np.full((f.size, 2, 1), 1e-6 + 0j), o, i).write(tmp_path / f"{name}.h5")
+    files = [str(tmp_path / f"{n}.h5") for n in names]
+    h = 3 * 40_000 * 2 * 16
+    assert identify_memory_bytes(files) == (READ_FACTOR + IDENTIFY_WORKING_FACTOR) * h
+    # lines 0.1 ... 4000 Hz: 10 % of them in 0:400 Hz
+    assert identify_memory_bytes(files, (0.0, 400.0)) == pytest.approx(
+        (READ_FACTOR + 0.1 * IDENTIFY_WORKING_FACTOR) * h, rel=1e-12)
+    monkeypatch.setenv("FBSLAB_MEMORY", "1M")
+
+    def no_read(*a, **k):
+        raise AssertionError("a file was read before the memory check")
+
+    monkeypatch.setattr(FRF, "read", no_read)
+    err = run_fail(["identify-joint", "--coupled", files[0], "--sub", files[1], "--sub",
+                    files[2], "--interface", "A.1=B.1", "-o", str(tmp_path / "J.json")], capsys)
+    assert "identifying the joint from 3 files (3.66 MiB of FRFs) needs" in err
+    assert "1 MiB available" in err and "--band" in err
+    assert not (tmp_path / "J.json").exists()
+
+
+def test_progress_silent_in_a_pipe(files, capsys):
+    """capsys is not a terminal: stderr stays empty (no progress line), stdout has the result."""
+    assert main(args(files, out="pipe.json")) == 0
+    cap = capsys.readouterr()
+    assert cap.err == "" and "A.theta22=B.theta31" in cap.out

@@ -3,6 +3,7 @@
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import roundoff_tol
 
 from fbslab import FRF, LumpedModel, ValidationError
 from fbslab.compare import (
@@ -38,13 +39,15 @@ def test_frac_identical_is_one(block):
     _, H = block
     f = frac(H, H)
     assert f.shape == (3, 2)
-    np.testing.assert_allclose(f, 1.0, rtol=0, atol=1e-14)
+    # ratios of sums over the lines: gamma_n eps (Higham 2002, sec. 4.2), condition 1
+    np.testing.assert_allclose(f, 1.0, rtol=0, atol=roundoff_tol(1, H.freq.size))
 
 
 def test_frac_ignores_a_complex_scale_per_entry(block, rng):
     _, H = block
     scale = rng.uniform(0.1, 10, (3, 2)) * np.exp(1j * rng.uniform(-np.pi, np.pi, (3, 2)))
-    np.testing.assert_allclose(frac(H.with_data(H.data * scale[None]), H), 1.0, atol=1e-13)
+    np.testing.assert_allclose(frac(H.with_data(H.data * scale[None]), H), 1.0,
+                               atol=roundoff_tol(1, H.freq.size + 1))
 
 
 def test_frac_of_unrelated_frfs_is_below_one(block, rng):
@@ -69,7 +72,7 @@ def test_frac_matches_the_definition_entry_by_entry(block, rng):
         for k in range(2):
             a, b = H.data[keep, j, k], noisy.data[keep, j, k]
             ref = abs(np.vdot(a, b)) ** 2 / (np.vdot(a, a).real * np.vdot(b, b).real)
-            assert f[j, k] == pytest.approx(ref, rel=1e-12)
+            assert f[j, k] == pytest.approx(ref, rel=roundoff_tol(1, a.size))  # sums, cond 1
 
 
 def test_frac_of_a_zero_frf_is_nan():
@@ -82,7 +85,7 @@ def test_frac_of_a_zero_frf_is_nan():
 def test_prediction_is_aligned_by_label(block):
     _, H = block
     swapped = H.select(outputs=["n4", "n0", "n2"], inputs=["n3", "n1"])
-    np.testing.assert_allclose(frac(swapped, H), 1.0, atol=1e-14)
+    np.testing.assert_allclose(frac(swapped, H), 1.0, atol=roundoff_tol(1, H.freq.size))
     assert max_relative_error(swapped, H) == 0.0
 
 
@@ -90,10 +93,13 @@ def test_prediction_is_aligned_by_label(block):
 def test_db_error_of_a_known_scaling(block):
     _, H = block
     e = db_error(H.with_data(2 * H.data), H)
-    np.testing.assert_allclose(e, 20 * np.log10(2), rtol=1e-12)
+    # log10 of a ratio known to eps: relative condition 1 / ln(2) of log10(2); the RMS sums
+    # the lines (gamma_n)
+    cond = 1 / np.log(2)
+    np.testing.assert_allclose(e, 20 * np.log10(2), rtol=roundoff_tol(cond, 4))
     mx, rms = db_error_stats(H.with_data(0.5 * H.data), H, band=(10.0, 100.0))
-    np.testing.assert_allclose(mx, 20 * np.log10(2), rtol=1e-12)
-    np.testing.assert_allclose(rms, 20 * np.log10(2), rtol=1e-12)
+    np.testing.assert_allclose(mx, 20 * np.log10(2), rtol=roundoff_tol(cond, 4))
+    np.testing.assert_allclose(rms, 20 * np.log10(2), rtol=roundoff_tol(cond, H.freq.size))
 
 
 def test_db_error_rms_and_max_differ_for_a_partial_error(block):
@@ -101,18 +107,20 @@ def test_db_error_rms_and_max_differ_for_a_partial_error(block):
     data = H.data.copy()
     data[:100] *= 10  # +20 dB on a quarter of the lines
     mx, rms = db_error_stats(H.with_data(data), H)
-    np.testing.assert_allclose(mx, 20.0, rtol=1e-12)
-    np.testing.assert_allclose(rms, 20.0 * np.sqrt(100 / 400), rtol=1e-12)
+    np.testing.assert_allclose(mx, 20.0, rtol=roundoff_tol(1, 4))
+    np.testing.assert_allclose(rms, 20.0 * np.sqrt(100 / 400), rtol=roundoff_tol(1, 400))
 
 
 def test_relative_errors_of_a_known_perturbation(block):
     _, H = block
     P = H.with_data(H.data * (1 + 1e-3))
-    np.testing.assert_allclose(relative_error(P, H, kind="line"), 1e-3, rtol=1e-9)
-    np.testing.assert_allclose(relative_error(P, H, kind="entry"), 1e-3, rtol=1e-9)
-    np.testing.assert_allclose(relative_error(P, H, kind="pointwise"), 1e-3, rtol=1e-9)
-    assert relative_error(P, H, kind="global") == pytest.approx(1e-3, rel=1e-9)
-    assert max_relative_error(P, H) == pytest.approx(1e-3, rel=1e-9)
+    # P - H cancels to 1e-3 of H: relative condition 1e3, then norms over the lines
+    tol = roundoff_tol(1e3, H.freq.size)
+    np.testing.assert_allclose(relative_error(P, H, kind="line"), 1e-3, rtol=tol)
+    np.testing.assert_allclose(relative_error(P, H, kind="entry"), 1e-3, rtol=tol)
+    np.testing.assert_allclose(relative_error(P, H, kind="pointwise"), 1e-3, rtol=tol)
+    assert relative_error(P, H, kind="global") == pytest.approx(1e-3, rel=tol)
+    assert max_relative_error(P, H) == pytest.approx(1e-3, rel=tol)
 
 
 def test_frf_errors_table(block):
@@ -120,7 +128,7 @@ def test_frf_errors_table(block):
     t = frf_errors(H.with_data(2 * H.data), H)
     assert isinstance(t, pd.DataFrame) and len(t) == 6
     assert list(t.columns) == ["output", "input", "frac", "max_db", "rms_db", "rel_error"]
-    np.testing.assert_allclose(t["rel_error"], 1.0, rtol=1e-12)
+    np.testing.assert_allclose(t["rel_error"], 1.0, rtol=roundoff_tol(1, H.freq.size))
 
 
 def test_bad_comparisons_raise(block):
@@ -232,3 +240,58 @@ def test_fit_failure_falls_back_to_peaks():
     est = natural_frequencies(FRF(H.freq[:10], H.data[:10], H.outputs, H.inputs))
     # 10 lines below the peak: too few for a fit; the fallback finds no peak
     assert est.method == "peaks" and "fit failed" in est.note and len(est) == 0
+
+
+# ---------------------------------------------------------------- MAC and MPC (h4-io)
+
+EPS = np.finfo(float).eps
+
+
+def test_mac_of_orthonormal_shapes_is_the_identity():
+    from fbslab.compare import mac
+
+    rng = np.random.default_rng(11)
+    Q, _ = np.linalg.qr(rng.standard_normal((8, 5)) + 1j * rng.standard_normal((8, 5)))
+    scale = rng.standard_normal(5) + 1j * rng.standard_normal(5)  # MAC is blind to it
+    M = mac(Q * scale, Q)
+    # entries are squares of inner products of unit vectors: errors of order n eps
+    np.testing.assert_allclose(M, np.eye(5), atol=50 * 8 * EPS)
+    assert M.shape == (5, 5)
+
+
+def test_mac_matches_its_definition():
+    from fbslab.compare import mac
+
+    rng = np.random.default_rng(12)
+    a = rng.standard_normal((6, 3)) + 1j * rng.standard_normal((6, 3))
+    b = rng.standard_normal((6, 2))
+    M = mac(a, b)
+    for j in range(3):
+        for k in range(2):
+            x, y = a[:, j], b[:, k]
+            want = abs(np.vdot(x, y)) ** 2 / (np.vdot(x, x).real * np.vdot(y, y).real)
+            # the inner product's condition sum |x||y| / |x^H y|, squared by the MAC
+            cond = 2 * np.sum(np.abs(x) * np.abs(y)) / abs(np.vdot(x, y))
+            assert M[j, k] == pytest.approx(want, rel=roundoff_tol(cond, x.size))
+    assert mac(a[:, 0]).shape == (1, 1)
+    with pytest.raises(ValidationError, match="phi has 6 DOFs, psi 5"):
+        mac(a, b[:5])
+    assert np.isnan(mac(np.zeros(3), np.ones(3))[0, 0])
+
+
+def test_mpc_of_normal_and_complex_modes():
+    from fbslab.compare import mpc
+
+    rng = np.random.default_rng(13)
+    real = rng.standard_normal((7, 3)) * np.exp(1j * rng.uniform(0, 2 * np.pi, 3))
+    np.testing.assert_allclose(mpc(real), 1.0, rtol=0, atol=20 * EPS)
+    assert mpc(np.array([1.0, 1j]))[0] == pytest.approx(0.0, abs=EPS)  # 90 deg apart
+    # against the eigenvalue form of Pappa et al. (1993) on random complex shapes
+    z = rng.standard_normal((9, 4)) + 1j * rng.standard_normal((9, 4))
+    for k, m in enumerate(mpc(z)):
+        x, y = z[:, k].real, z[:, k].imag
+        lam = np.linalg.eigvalsh([[x @ x, x @ y], [x @ y, y @ y]])
+        # (l1 - l0) cancels: relative condition 2 (l1 + l0) / (l1 - l0), squared
+        cond = 4 * (lam[1] + lam[0]) / (lam[1] - lam[0])
+        assert m == pytest.approx(((lam[1] - lam[0]) / (lam[1] + lam[0])) ** 2,
+                                  rel=roundoff_tol(cond, x.size))

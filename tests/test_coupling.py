@@ -2,6 +2,12 @@
 
 Reference everywhere: the primal assembly of the lumped models (``fbslab.models.assemble``)
 and the direct inversion of its dynamic stiffness (``LumpedModel.frf``), which is exact.
+
+Tolerances are round-off bounds from the conditioning (tests/conftest.py), line by line:
+``coupling_tol`` against the assembled model (its condition number, and the subsystems' times
+the interface matrix's), ``roundoff`` between two computations of the same coupling from the
+same subsystem FRFs (eps times the interface matrix's condition number, in units of the
+largest uncoupled receptance on that line).
 """
 
 from __future__ import annotations
@@ -10,6 +16,7 @@ import warnings
 
 import numpy as np
 import pytest
+from conftest import coupling_tol, roundoff_tol
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -18,6 +25,7 @@ from fbslab.coupling import (
     CouplingInfo,
     JointMatrix,
     couple,
+    couple_to_file,
     decouple,
     receptance_coupling,
 )
@@ -27,6 +35,7 @@ from fbslab.errors import (
     SingularInterfaceError,
     ValidationError,
 )
+from fbslab.frf import write_streaming
 from fbslab.models import random_network
 
 FREQ = np.linspace(0.5, 150.0, 90)  # Hz; above 0 (free subsystems have rigid-body modes)
@@ -92,39 +101,51 @@ def frfs(models, freq=FREQ):
     return [m.frf(freq) for m in models]
 
 
-def curve_error(H: np.ndarray, R: np.ndarray) -> float:
-    """Max over FRF curves (o, i) of max_f |H - R| / max_f |R| (tiny curves: global scale)."""
-    scale = np.abs(R).max(axis=0)
-    scale = np.maximum(scale, 1e-12 * scale.max())
-    return float((np.abs(H - R).max(axis=0) / scale).max())
+def interface_cond(Y, interfaces) -> np.ndarray:
+    """Per-line condition number of the interface matrix of a coupling (CouplingInfo)."""
+    one = Y[0].outputs[0]
+    return couple(Y, interfaces, outputs=[one], inputs=[Y[0].inputs[0]], return_info=True)[1].cond
 
 
-def block_error(H: FRF, R: np.ndarray) -> float:
-    """Max over subsystem blocks of max |H - R| / max |R| (the blocks named by label prefix)."""
-    op = np.array([x.split(".")[0] for x in H.outputs])
-    ip = np.array([x.split(".")[0] for x in H.inputs])
-    worst = 0.0
-    glob = np.abs(R).max()
-    for a in np.unique(op):
-        for b in np.unique(ip):
-            blk = np.ix_(op == a, ip == b)
-            h, r = H.data[:, blk[0], blk[1]], R[:, blk[0], blk[1]]
-            scale = np.abs(r).max()
-            if scale < 1e-12 * glob:  # a structurally zero block (uncoupled subsystems)
-                scale = glob
-            worst = max(worst, float(np.abs(h - r).max() / scale))
-    return worst
+def roundoff(*Y: FRF, cond, out) -> np.ndarray:
+    """Per-line absolute round-off of a coupling step giving ``out``, in units of the largest
+    uncoupled receptance or coupled value on the line (a free subsystem's rigid-body receptance
+    at low frequency cancels against the interface term, so the coupled value can be much
+    smaller than the terms that produce it; at a coupled resonance much larger):
+    ``roundoff_tol(cond)`` for the step itself, plus ``cond`` times the data's own
+    inconsistency, measured as its non-reciprocity ``|Y - Y^T| / |Y|`` (two algorithms, or
+    H and H^T, use different triangles of Y). Shape (n_freq,)."""
+    n = sum(len(y.outputs) for y in Y)
+    out = out.data if isinstance(out, FRF) else np.asarray(out)
+    scale = np.max([np.abs(y.data).max(axis=(1, 2)) for y in Y], axis=0)
+    asym_scale = scale.copy()
+    scale = np.maximum(scale, np.abs(out).reshape(out.shape[0], -1).max(axis=1))
+    asym = np.zeros_like(scale)
+    for y in Y:
+        if y.outputs == y.inputs:
+            d = np.abs(y.data - y.data.transpose(0, 2, 1)).max(axis=(1, 2))
+            asym = np.maximum(asym, d / asym_scale)
+    return (roundoff_tol(cond, n) + np.asarray(cond) * asym) * scale
 
 
-def roundoff(*Y: FRF) -> float:
-    """Round-off scale of a coupling: eps-level relative to the largest uncoupled receptance
-    (a free subsystem's rigid-body receptance at low frequency cancels against the interface
-    term, so the coupled value can be much smaller than the terms that produce it)."""
-    return 1e-12 * max(float(np.abs(y.data).max()) for y in Y)
+def assert_lines(H, R, atol_lines) -> None:
+    """``max |H - R| <= atol`` on every line (arrays (n_freq, ...), atol shape (n_freq,))."""
+    H = H.data if isinstance(H, FRF) else np.asarray(H)
+    err = np.abs(H - np.asarray(R)).reshape(H.shape[0], -1).max(axis=1)
+    ratio = err / atol_lines
+    assert np.all(ratio <= 1.0), (int(np.argmax(ratio)), float(ratio.max()))
 
 
-def direct(models, rigid, joints, outputs, inputs, freq=FREQ) -> np.ndarray:
-    return assemble(models, rigid=rigid, joints=joints).frf(freq, outputs, inputs).data
+def assert_exact(H: FRF, models, assembled, cond, freq=FREQ, bias=0.0) -> None:
+    """``H`` equals the direct inversion of ``assembled`` within :func:`coupling_tol`
+    (relative to each line's largest coupled value) plus ``bias`` (relative to the largest
+    uncoupled receptance); ``cond``: the interface matrix's, per line."""
+    full = assembled.frf(freq, assembled.all_labels, assembled.all_labels)
+    ref = full.block(H.outputs, H.inputs)
+    yc = np.abs(full.data).max(axis=(1, 2))
+    y = np.max([np.abs(m.frf(freq).data).max(axis=(1, 2)) for m in models], axis=0)
+    tol = coupling_tol(assembled, models, freq, cond, full.data) * yc + bias * y
+    assert_lines(H, ref, tol)
 
 
 # ---------------------------------------------------------------------------- LM-FBS vs exact
@@ -133,12 +154,10 @@ def direct(models, rigid, joints, outputs, inputs, freq=FREQ) -> np.ndarray:
        n_joint=st.integers(1, 4), grounded=st.booleans())
 def test_couple_equals_direct_inversion(seed, n_sub, n_rigid, n_joint, grounded):
     models, rigid, joints = random_case(seed, n_sub, n_rigid, n_joint, grounded)
-    H = couple(frfs(models), rigid + joints)
+    H, info = couple(frfs(models), rigid + joints, return_info=True)
     labels = [lab for m in models for lab in m.labels]
     assert H.outputs == tuple(labels) and H.inputs == tuple(labels)
-    ref = direct(models, rigid, joints, labels, labels)
-    assert block_error(H, ref) < 1e-10
-    assert curve_error(H.data, ref) < 1e-8
+    assert_exact(H, models, assemble(models, rigid=rigid, joints=joints), info.cond)
 
 
 @PROPS
@@ -156,7 +175,8 @@ def test_requested_block_equals_full_subblock(seed, n_rigid, n_joint, data):
     part = couple(Y, rigid + joints, outputs=outs, inputs=ins)
     assert part.outputs == tuple(outs) and part.inputs == tuple(ins)
     # full and block take different solver paths (inverse + gemm vs LU): equal to round-off
-    np.testing.assert_allclose(part.data, full.block(outs, ins), rtol=0, atol=roundoff(*Y))
+    assert_lines(part.data, full.block(outs, ins),
+                 2 * roundoff(*Y, cond=interface_cond(Y, rigid + joints), out=part))
 
 
 @PROPS
@@ -165,7 +185,8 @@ def test_reciprocity_is_preserved(seed, n_rigid, n_joint):
     models, rigid, joints = random_case(seed, 3, n_rigid, n_joint)
     Y = frfs(models)
     H = couple(Y, rigid + joints).data
-    np.testing.assert_allclose(H, H.transpose(0, 2, 1), rtol=0, atol=roundoff(*Y))
+    assert_lines(H, H.transpose(0, 2, 1),
+                 2 * roundoff(*Y, cond=interface_cond(Y, rigid + joints), out=H))
 
 
 def test_multi_point_and_same_subsystem_pairs():
@@ -173,22 +194,20 @@ def test_multi_point_and_same_subsystem_pairs():
     A, B, C = (network(rng, 4, p, True) for p in "ABC")
     rigid = [("A.0", "B.0"), ("A.0", "C.0"), ("B.1", "B.3")]  # A.0 in two pairs; B.1=B.3 inside B
     joints = [Joint("C.1", "C.2", k=3e4, c=2.0), Joint("A.3", "C.3", k=5e4, m=0.01)]
-    H = couple(frfs([A, B, C]), rigid + joints)
-    labels = list(H.outputs)
-    ref = direct([A, B, C], rigid, joints, labels, labels)
-    assert block_error(H, ref) < 1e-10
+    Y = frfs([A, B, C])
+    H, info = couple(Y, rigid + joints, return_info=True)
+    assert_exact(H, [A, B, C], assemble([A, B, C], rigid=rigid, joints=joints), info.cond)
     # both sides of a rigid pair are given explicitly and are equal
-    np.testing.assert_allclose(H.block(["B.0"]), H.block(["C.0"]), rtol=1e-11, atol=0)
+    assert_lines(H.block(["B.0"]), H.block(["C.0"]), 2 * roundoff(*Y, cond=info.cond, out=H))
 
 
 def test_grounded_joint():
     rng = np.random.default_rng(3)
     A, B = network(rng, 3, "A", False), network(rng, 3, "B", False)
     inter = [("A.2", "B.0"), Joint("A.0", None, k=2e4, c=3.0)]
-    H = couple(frfs([A, B]), inter)
-    ref = direct([A, B], [("A.2", "B.0")], [Joint("A.0", None, k=2e4, c=3.0)], H.outputs,
-                 H.inputs)
-    assert block_error(H, ref) < 1e-10
+    H, info = couple(frfs([A, B]), inter, return_info=True)
+    asm = assemble([A, B], rigid=[("A.2", "B.0")], joints=[Joint("A.0", None, k=2e4, c=3.0)])
+    assert_exact(H, [A, B], asm, info.cond)
 
 
 def test_joint_matrix_constant_and_tabulated():
@@ -200,30 +219,31 @@ def test_joint_matrix_constant_and_tabulated():
     Cj = np.array([[4.0, 1.0], [1.0, 2.0]])
     Mj = np.array([[0.02, 0.0], [0.0, 0.01]])
     jm = JointMatrix(a, b, K=Kj, C=Cj, M=Mj)
-    H = couple(frfs([A, B]), [jm])
+    Y = frfs([A, B])
+    H, info = couple(Y, [jm], return_info=True)
     blk = lambda X: np.block([[X, -X], [-X, X]])  # noqa: E731
     ref_model = assemble([A, B]).with_element(a + b, K=blk(Kj), C=blk(Cj), M=blk(Mj))
-    ref = ref_model.frf(FREQ, H.outputs, H.inputs).data
-    assert block_error(H, ref) < 1e-10
+    assert_exact(H, [A, B], ref_model, info.cond)
     tab = JointMatrix(a, b, jm.impedance(2 * np.pi * FREQ))
-    H2 = couple(frfs([A, B]), [tab])
-    np.testing.assert_allclose(H2.data, H.data, rtol=0, atol=1e-13 * np.abs(H.data).max())
+    H2 = couple(Y, [tab])
+    assert_lines(H2, H.data, 2 * roundoff(*Y, cond=info.cond, out=H))
     # a JointMatrix with a diagonal Z is a set of scalar joints
     Kd = np.diag([2e4, 5e4])
-    H3 = couple(frfs([A, B]), [JointMatrix(a, b, Kd)])
-    H4 = couple(frfs([A, B]), [Joint("A.1", "B.0", k=2e4), Joint("A.3", "B.2", k=5e4)])
-    np.testing.assert_allclose(H3.data, H4.data, rtol=0, atol=1e-13 * np.abs(H4.data).max())
+    H3, info3 = couple(Y, [JointMatrix(a, b, Kd)], return_info=True)
+    H4 = couple(Y, [Joint("A.1", "B.0", k=2e4), Joint("A.3", "B.2", k=5e4)])
+    assert_lines(H3, H4.data, 2 * roundoff(*Y, cond=info3.cond, out=H4))
 
 
 def test_other_quantities_couple_consistently():
     models, rigid, joints = random_case(5, 3, 2, 2)
     Y = frfs(models)
-    ref = couple(Y, rigid + joints)
+    ref, info = couple(Y, rigid + joints, return_info=True)
     for q in ("mobility", "accelerance"):
-        Hq = couple([y.to(q) for y in Y], rigid + joints)
+        Yq = [y.to(q) for y in Y]
+        Hq = couple(Yq, rigid + joints)
         assert Hq.quantity == q
-        exp = ref.to(q).data
-        np.testing.assert_allclose(Hq.data, exp, rtol=0, atol=1e-11 * np.abs(exp).max())
+        # (i w)^p times a coupling: the coupling's round-off, in units of the converted Y
+        assert_lines(Hq, ref.to(q).data, 2 * roundoff(*Yq, cond=info.cond, out=Hq))
 
 
 def test_stiff_joint_converges_monotonically_to_rigid():
@@ -270,10 +290,10 @@ def test_receptance_coupling_agrees_with_lmfbs_and_exact(seed, n_pairs, data):
             joints.append(j)
     Y = frfs([A, B])
     rc = receptance_coupling(Y[0], Y[1], list(zip(ca, cb)), joint=entries)
-    lm = couple(Y, inter)
+    lm, info = couple(Y, inter, return_info=True)
     assert rc.outputs == lm.outputs and rc.inputs == lm.inputs
-    np.testing.assert_allclose(rc.data, lm.data, rtol=0, atol=roundoff(*Y))
-    assert block_error(rc, direct([A, B], rigid, joints, rc.outputs, rc.inputs)) < 1e-10
+    assert_lines(rc, lm.data, 2 * roundoff(*Y, cond=info.cond, out=lm))
+    assert_exact(rc, [A, B], assemble([A, B], rigid=rigid, joints=joints), info.cond)
 
 
 def test_receptance_coupling_xy_theta_interface():
@@ -290,9 +310,9 @@ def test_receptance_coupling_xy_theta_interface():
     outs, ins = ["A.0", "B.4", "A.2", "B.0"], ["A.1", "B.3"]
     rc = receptance_coupling(Y[0], Y[1], pairs, joint=HJ, outputs=outs, inputs=ins)
     joints = [Joint(a, b, k=k, c=c) for (a, b), k, c in zip(pairs, (kt, kt, kr), (ct, ct, cr))]
-    lm = couple(Y, joints, outputs=outs, inputs=ins)
-    np.testing.assert_allclose(rc.data, lm.data, rtol=0, atol=1e-12 * np.abs(lm.data).max())
-    assert block_error(rc, direct([A, B], [], joints, outs, ins)) < 1e-10
+    lm, info = couple(Y, joints, outputs=outs, inputs=ins, return_info=True)
+    assert_lines(rc, lm.data, 2 * roundoff(*Y, cond=info.cond, out=lm))
+    assert_exact(rc, [A, B], assemble([A, B], joints=joints), info.cond)
 
 
 def test_receptance_coupling_validation():
@@ -334,13 +354,13 @@ def test_couple_then_decouple_returns_the_rest(seed, n_rest, extended):
     R, rest, rigid, joints, r_rigid, r_joints = decoupling_case(seed, n_rest)
     inter = rigid + joints + r_rigid + r_joints
     models = [R, *rest]
-    AB = couple(frfs(models), inter)
+    AB, info_c = couple(frfs(models), inter, return_info=True)
     Yr = R.frf(FREQ)
     dec, info = decouple(AB, Yr, inter, extended=extended or None, return_info=True)
     rest_labels = [lab for m in rest for lab in m.labels]
     assert dec.outputs == tuple(rest_labels) and dec.inputs == tuple(rest_labels)
-    ref = direct(rest, rigid, joints, rest_labels, rest_labels)
-    assert block_error(dec, ref) < 1e-9
+    # the coupling's round-off, amplified once more by the decoupling's interface matrix
+    assert_exact(dec, models, assemble(rest, rigid=rigid, joints=joints), info_c.cond * info.cond)
     assert isinstance(info, CouplingInfo) and info.cond.shape == FREQ.shape
     n_iface = len(r_rigid) + len(r_joints)
     assert len(info.interface) == (R.n_dof if extended else n_iface)
@@ -349,15 +369,19 @@ def test_couple_then_decouple_returns_the_rest(seed, n_rest, extended):
 def test_decouple_regularized_and_extended_agree():
     R, rest, rigid, joints, r_rigid, r_joints = decoupling_case(17, 2)
     inter = rigid + joints + r_rigid + r_joints
-    AB = couple(frfs([R, *rest]), inter)
+    models = [R, *rest]
+    AB, info_c = couple(frfs(models), inter, return_info=True)
     Yr = R.frf(FREQ)
-    std = decouple(AB, Yr, inter)
-    scale = np.abs(std.data).max()
-    for kw in ({"extended": True}, {"extended": True, "regularization": {"method": "tsvd",
-                                                                           "rcond": 1e-12}},
+    rest_model = assemble(rest, rigid=rigid, joints=joints)
+    for kw in ({}, {"extended": True}, {"extended": True,
+                                        "regularization": {"method": "tsvd", "rcond": 1e-12}},
                {"regularization": {"method": "tikhonov", "alpha": 1e-10}}):
         other, info = decouple(AB, Yr, inter, return_info=True, **kw)
-        np.testing.assert_allclose(other.data, std.data, rtol=0, atol=1e-9 * scale)
+        # each exact for consistent data (to the coupling's round-off amplified by the
+        # decoupling's interface matrix), plus the Tikhonov filter's relative bias
+        # (alpha cond)^2 (1 - s^2 / (s^2 + (a s_max)^2)), in units of |Y|
+        bias = (kw.get("regularization", {}).get("alpha", 0.0) * info.cond) ** 2
+        assert_exact(other, models, rest_model, info_c.cond * info.cond, bias=bias)
         assert np.all(np.isfinite(info.cond))
 
 
@@ -401,7 +425,9 @@ def test_condition_numbers_are_reported_exactly():
     delta = np.geomspace(1e-1, 1e-6, FREQ_C.size)
     P, Q, A = _pair_frfs(delta, FREQ_C)
     _, info = couple([P, Q], [("p1", "q1"), ("p2", "q2")], return_info=True)
-    np.testing.assert_allclose(info.cond, np.linalg.cond(A), rtol=1e-6)
+    # singular values of a 2x2 to eps s_max: the condition number to eps cond (relative)
+    np.testing.assert_array_less(np.abs(info.cond / np.linalg.cond(A) - 1),
+                                 roundoff_tol(np.linalg.cond(A), 2))
     assert info.worst_line == (pytest.approx(FREQ_C[-1]), pytest.approx(info.cond[-1]))
     assert info.interface == ("p1=q1", "p2=q2")
 
@@ -440,7 +466,9 @@ def test_single_interface_dof(return_info):
     out = couple([P, Q], [("p3", "q3")], return_info=return_info)
     H, info = out if return_info else (out, None)
     h = P.data[:, 2, 2]
-    np.testing.assert_allclose(H.block(["p3"], ["q3"])[:, 0, 0], h * h / (2 * h), rtol=1e-13)
+    # a scalar problem, condition 1: a few roundings
+    np.testing.assert_allclose(H.block(["p3"], ["q3"])[:, 0, 0], h * h / (2 * h),
+                               rtol=roundoff_tol(1.0, 4))
     if return_info:
         np.testing.assert_array_equal(info.cond, 1.0)
     bad = Q.data.copy()
@@ -472,13 +500,16 @@ def test_regularization():
     # On a well-posed problem a tiny rcond / alpha changes nothing, a large alpha does.
     models, rigid, joints = random_case(13, 3, 2, 2)
     Y = frfs(models)
-    ref = couple(Y, rigid + joints).data
+    ref, info = couple(Y, rigid + joints, return_info=True)
+    ref = ref.data
     scale = np.abs(ref).max()
-    tol = roundoff(*Y)
+    tol = 2 * roundoff(*Y, cond=info.cond, out=ref)
     tsvd = couple(Y, rigid + joints, regularization={"method": "tsvd", "rcond": 1e-14}).data
-    np.testing.assert_allclose(tsvd, ref, rtol=0, atol=tol)
+    assert_lines(tsvd, ref, tol)  # nothing truncated: the SVD solve, round-off apart
     tik = couple(Y, rigid + joints, regularization={"method": "tikhonov", "alpha": 1e-9}).data
-    np.testing.assert_allclose(tik, ref, rtol=0, atol=1e-8 * scale)
+    # the filter's relative bias (alpha cond)^2, on top of round-off
+    ymax = np.max([np.abs(y.data).max(axis=(1, 2)) for y in Y], axis=0)
+    assert_lines(tik, ref, tol + (1e-9 * info.cond) ** 2 * ymax)
     strong = couple(Y, rigid + joints, regularization={"method": "tikhonov", "alpha": 0.5}).data
     assert np.abs(strong - ref).max() > 1e-3 * scale
     for bad in ({"method": "svd"}, {"method": "tsvd", "rcond": 2.0}, {"rcond": 1e-3},
@@ -565,14 +596,62 @@ def test_reducer_coupling_matches_full_model(coupling):
     full = reducer.full_model(coupling=coupling)
     Y = [A.frf(REDUCER_FREQ), B.frf(REDUCER_FREQ)]
     H, info = couple(Y, list(rigid) + list(joints), return_info=True)
-    ref = full.frf(REDUCER_FREQ, H.outputs, H.inputs).data
-    assert block_error(H, ref) < 1e-10
-    assert curve_error(H.data, ref) < 1e-8
+    assert_exact(H, [A, B], full, info.cond, REDUCER_FREQ)
     assert np.all(np.isfinite(info.cond))
     # receptance coupling (the paper's method; three pairs x, y, theta for Nelson-Crandall)
     pairs = [(j.a, j.b) for j in joints] or list(rigid)
     rc = receptance_coupling(Y[0], Y[1], pairs, joint=list(joints) or None)
-    np.testing.assert_allclose(rc.data, H.data, rtol=0, atol=1e-12 * np.abs(H.data).max())
+    assert_lines(rc, H.data, 2 * roundoff(*Y, cond=info.cond, out=H))
     # and back: removing A from the coupled reducer returns B
-    dec = decouple(H, Y[0], list(rigid) + list(joints))
-    assert block_error(dec, Y[1].data) < 1e-9
+    dec, info_d = decouple(H, Y[0], list(rigid) + list(joints), return_info=True)
+    assert_exact(dec, [A, B], B, info.cond * info_d.cond, REDUCER_FREQ)
+
+
+# ---------------------------------------------------------------------------- memory, streaming
+def test_couple_to_file_streams_in_chunks_and_equals_couple(tmp_path):
+    models, rigid, joints = random_case(31, 3, 2, 2)
+    Y = frfs(models)
+    ref, info = couple(Y, rigid + joints, return_info=True)
+    path = tmp_path / "C.h5"
+    n = len(ref.outputs)
+    outs, ins, sinfo = couple_to_file(path, Y, rigid + joints, chunk_bytes=16 * n * n * 7,
+                                      provenance={"note": "streamed"})
+    H = FRF.read(path)
+    assert (outs, ins) == (ref.outputs, ref.inputs) == (H.outputs, H.inputs)
+    # the same arithmetic line by line (a few ulps for alignment-dependent BLAS kernels)
+    assert_lines(H, ref.data, 8 * np.finfo(float).eps * np.abs(ref.data).reshape(FREQ.size, -1)
+                 .max(axis=1))
+    np.testing.assert_array_equal(sinfo.cond, info.cond)
+    prov = H.provenance
+    assert prov["note"] == "streamed" and prov["method"] == "LM-FBS"
+    assert prov["worst_line_hz"] == info.worst_line[0]
+
+
+def test_in_memory_result_that_does_not_fit_is_refused_before_computing(monkeypatch):
+    models, rigid, joints = random_case(32, 2, 1, 1)
+    Y = frfs(models)
+    n = sum(m.n_dof for m in models)
+    monkeypatch.setenv("FBSLAB_MEMORY", str(16 * FREQ.size * n * n // 2))  # half the output
+    with pytest.raises(ValidationError, match=r"needs .* available.*outputs=/inputs="):
+        couple(Y, rigid + joints)
+    # a block that fits is computed
+    H = couple(Y, rigid + joints, outputs=[models[0].labels[0]], inputs=[models[0].labels[0]])
+    assert H.shape == (FREQ.size, 1, 1)
+
+
+def test_write_streaming_is_all_or_nothing(tmp_path):
+    f = np.linspace(1.0, 10.0, 10)
+    data = np.arange(10 * 2 * 3, dtype=complex).reshape(10, 2, 3)
+    path = tmp_path / "s.h5"
+    write_streaming(path, f, ["a", "b"], ["x", "y", "z"], "mobility",
+                    [(slice(0, 4), data[:4]), (slice(4, 10), data[4:])], {"k": 1})
+    back = FRF.read(path)
+    np.testing.assert_array_equal(back.data, data)
+    assert back.quantity == "mobility" and back.provenance == {"k": 1}
+    for blocks, match in (([(slice(0, 4), data[:4])], "never written"),
+                          ([(slice(0, 4), data[:3])], "shape"),
+                          ([(slice(0, 10), np.where(data == 5, np.nan, data))], "non-finite")):
+        with pytest.raises(ValidationError, match=match):
+            write_streaming(path, f, ["a", "b"], ["x", "y", "z"], "mobility", blocks)
+        np.testing.assert_array_equal(FRF.read(path).data, data)  # untouched
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.h5"]

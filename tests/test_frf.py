@@ -3,6 +3,7 @@
 import h5py
 import numpy as np
 import pytest
+from conftest import roundoff_tol
 
 from fbslab import FRF, FRFFileError, LabelError, ValidationError
 
@@ -65,9 +66,10 @@ def test_conversion_exact_and_reversible(frf):
     w = 2 * np.pi * frf.freq
     mob = frf.to("mobility")
     acc = frf.to("accelerance")
-    np.testing.assert_allclose(mob.data, 1j * w[:, None, None] * frf.data, rtol=1e-15)
-    np.testing.assert_allclose(acc.data, -(w**2)[:, None, None] * frf.data, rtol=1e-15)
-    np.testing.assert_allclose(acc.to("receptance").data, frf.data, rtol=1e-14)
+    # products by (i w)^p: one or two roundings each way (condition 1), tests/conftest.py
+    np.testing.assert_allclose(mob.data, 1j * w[:, None, None] * frf.data, rtol=roundoff_tol(1, 2))
+    np.testing.assert_allclose(acc.data, -(w**2)[:, None, None] * frf.data, rtol=roundoff_tol(1, 2))
+    np.testing.assert_allclose(acc.to("receptance").data, frf.data, rtol=roundoff_tol(1, 4))
     assert mob.to("accelerance").quantity == "accelerance"
 
 

@@ -200,6 +200,7 @@ def test_first_order_variance_matches_monte_carlo(method):
 
 
 # ============================================================================ with noise
+@pytest.mark.slow
 def test_kramer_one_percent_noise_coverage():
     """1 % of each FRF's RMS on every FRF (accelerance), 12 seeds: k within 5 %, c within
     30 %, and the stated standard errors cover the true errors."""
@@ -225,6 +226,7 @@ def test_kramer_one_percent_noise_coverage():
     assert 1 / 3 < np.mean(sk) / np.sqrt(np.mean(ek**2)) < 3
 
 
+@pytest.mark.slow
 def test_network_one_percent_noise_forward():
     case = joined_networks(6, seed=2)
     J = case[3]
@@ -239,6 +241,7 @@ def test_network_one_percent_noise_forward():
         assert est.info["residual_variance"] == pytest.approx(1.0, abs=0.15)
 
 
+@pytest.mark.slow
 def test_classical_updating_is_biased_and_overconfident_eiv_is_not():
     """Errors in variables: with noisy subsystem FRFs, model updating that takes them as
     exact gets damping biased with too-small error bars; the ML fit with nuisance does not."""
@@ -437,3 +440,196 @@ def test_mobility_input_is_converted():
     est = quiet(identify_joint, YC.to("mobility"), [YA.to("accelerance"), YB], pairs_of(case[3]),
                 method="transfer")
     assert rel(est.k, [case[3][0].k]) < 1e-6
+
+
+# ============================================================================ honest error bars
+SMALL_FREQ = np.arange(1.0, 200.0 + 1e-9, 2.0)   # 100 lines
+
+
+def small_case(k: float, m: float = 0.0):
+    """Two 4-DOF random networks joined at A.1=B.2 (stiffness k, inertance m) and at A.3=B.0
+    (4e4 N/m, an easy joint); network springs 1e4-1e5 N/m."""
+    rng = np.random.default_rng(3)
+    A = random_network(4, seed=rng, prefix="A.")
+    B = random_network(4, seed=rng, prefix="B.")
+    J = [Joint("A.1", "B.2", k=k, c=1.0, m=m), Joint("A.3", "B.0", k=4e4, c=2.0)]
+    return A, B, assemble([A, B], joints=J), J
+
+
+def small_measure(case, level: float, seed: int = 0):
+    A, B, AB, J = case
+    a, b = [j.a for j in J], [j.b for j in J]
+    nz = virtual.RelativeRMSNoise(level) if level else None
+    return (virtual.measure(AB, SMALL_FREQ, a + b, a + b, nz, seed=seed),
+            virtual.measure(A, SMALL_FREQ, a, a, nz, seed=seed + 100),
+            virtual.measure(B, SMALL_FREQ, b, b, nz, seed=seed + 200))
+
+
+def test_noise_free_forward_exact_to_a_conditioning_tolerance():
+    """Exact FRFs: the forward fit returns the joint to round-off amplified by the in-situ
+    condition number of the coupled interface receptance (a relative data error eps gives a
+    relative error of at most cond * eps in Z_J), plus a few of the standard errors implied by
+    the round-off variance floor."""
+    case = small_case(5e4)
+    J = case[3]
+    YC, YA, YB = small_measure(case, 0.0)
+    est = identify_joint(YC, [YA, YB], pairs_of(J))
+    kt, ct = np.array([j.k for j in J]), np.array([j.c for j in J])
+    kappa = float(np.max(est.cond[np.isfinite(est.cond)]))
+    eps = np.finfo(float).eps
+    assert np.all(np.abs(est.k - kt) <= 10 * kappa * eps * kt + 5 * est.k_std)
+    # c enters through Im Z_J = omega c, smaller than k by omega c / k: scale by that
+    wc = 2 * np.pi * SMALL_FREQ[-1] * ct
+    assert np.all(np.abs(est.c - ct) <= 10 * kappa * eps * (kt + wc) * ct / wc + 5 * est.c_std)
+    assert np.all(est.identifiable), est.reasons  # no false alarm on exact data
+    assert est.adequacy is not None and est.adequacy.chi2_p is None  # noise-free: no chi2
+    assert est.adequacy.noise_source == "none"
+
+
+def test_profile_agrees_with_first_order_on_an_easy_joint():
+    """On easy joints the likelihood is quadratic: the profile standard errors equal the
+    first-order ones, every pair is identifiable, and the error bars are of the size of the
+    scatter over seeds (4 seeds x 2 pairs; the coverage itself is the slow test below)."""
+    case = small_case(5e4)
+    J = case[3]
+    kt = np.array([j.k for j in J])
+    z = []
+    for seed in range(4):
+        YC, YA, YB = small_measure(case, 0.01, seed)
+        est = quiet(identify_joint, YC, [YA, YB], pairs_of(J))
+        assert all(v.identifiable for v in est.verdicts)
+        assert all(abs(v.profile_ratio - 1) < 0.05 for v in est.verdicts)
+        z.append((est.k - kt) / est.k_std)
+    z = np.concatenate(z)
+    assert np.all(np.abs(z) < 3.5), z
+    assert 0.3 < np.sqrt(np.mean(z**2)) < 2.0, z
+
+
+@pytest.mark.slow
+def test_coverage_twenty_seeds_easy_and_five_percent():
+    """The truth lies within 2 standard errors in >= 90 % of (seed, pair) at 1 % and 5 %
+    noise (40 draws per level: P(< 85 % | 95 % nominal) < 1 %)."""
+    case = small_case(5e4)
+    J = case[3]
+    kt = np.array([j.k for j in J])
+    for level in (0.01, 0.05):
+        z = []
+        for seed in range(20):
+            YC, YA, YB = small_measure(case, level, 1000 + seed)
+            est = quiet(identify_joint, YC, [YA, YB], pairs_of(J))
+            assert np.all(est.identifiable)
+            z.append(np.abs(est.k - kt) / est.k_std)
+        z = np.concatenate(z)
+        assert np.mean(z < 2) >= 0.85, (level, np.sort(z))
+        # not inflated either: the RMS of err/std is 1 when the error bars are right (sd of
+        # its estimate from 40 draws ~ 0.11; the 1.4x-inflated error bars of before gave 0.71)
+        assert 0.8 < np.sqrt(np.mean(z**2)) < 1.3, (level, np.sqrt(np.mean(z**2)))
+
+
+def test_stiff_joint_is_not_identifiable_and_named():
+    """A joint 1e4 x stiffer than the network springs: the data do not reject a rigid joint;
+    the verdict says so, names the pair, and the easy pair stays identifiable."""
+    case = small_case(1e9)
+    YC, YA, YB = small_measure(case, 0.01)
+    with warnings.catch_warnings(record=True) as rec:
+        warnings.simplefilter("always")
+        est = identify_joint(YC, [YA, YB], pairs_of(case[3]))
+    assert list(est.identifiable) == [False, True]
+    assert "rigid" in est.reasons[0] and est.reasons[1] is None
+    msgs = [str(w.message) for w in rec if issubclass(w.category, IllConditionedWarning)]
+    assert any("A.1=B.2: not identifiable" in m for m in msgs), msgs
+    assert not any("A.3=B.0: not identifiable" in m for m in msgs)
+    d = json.loads(json.dumps(est.to_dict(), allow_nan=False))
+    assert d["pairs"][0]["identifiable"] is False and "rigid" in d["pairs"][0]["reason"]
+    assert d["pairs"][0]["diagnostics"]["deviance_rigid"] < 3.84
+
+
+def test_soft_joint_is_not_identifiable_and_named():
+    """A 1 N/m joint between 1e4-1e5 N/m networks barely changes the FRFs."""
+    case = small_case(1.0)
+    YC, YA, YB = small_measure(case, 0.01)
+    with pytest.warns(IllConditionedWarning, match=r"A\.1=B\.2: not identifiable"):
+        est = identify_joint(YC, [YA, YB], pairs_of(case[3]))
+    assert list(est.identifiable) == [False, True]
+    assert "released" in est.reasons[0]
+    v = est.verdicts[0]
+    assert v.deviance_released < 3.84 <= v.deviance_rigid
+
+
+def test_inertance_flagged_by_score_test_and_auto_model():
+    """A joint with an inertance (0.02 kg) fitted as kc: the score test flags the pair (not a
+    tight wrong k); model="auto" refits kcm and recovers k within its error bars."""
+    case = small_case(5e4, m=0.02)
+    J = case[3]
+    YC, YA, YB = small_measure(case, 0.01)
+    with pytest.warns(IllConditionedWarning, match=r"A\.1=B\.2: not identifiable: the kc "):
+        est = identify_joint(YC, [YA, YB], pairs_of(J))
+    assert not est.identifiable[0] and "inertance" in est.reasons[0]
+    assert est.verdicts[0].inertance_p < 1e-3
+    assert est.adequacy.inertance_p < 1e-3 and est.adequacy.model_used == "kc"
+    auto = quiet(identify_joint, YC, [YA, YB], pairs_of(J), model="auto")
+    assert auto.model == "kcm" and auto.adequacy.model_used == "kcm"
+    assert auto.adequacy.model_requested == "auto"
+    assert np.all(auto.identifiable)
+    assert abs(auto.k[0] - 5e4) < 3 * auto.k_std[0]
+    assert abs(auto.values["m"][0] - 0.02) < 3 * auto.std["m"][0]
+    # no inertance: auto keeps kc
+    YC, YA, YB = small_measure(small_case(5e4), 0.01)
+    assert quiet(identify_joint, YC, [YA, YB], pairs_of(J), model="auto").model == "kc"
+    with pytest.raises(ValidationError, match="auto"):
+        identify_joint(YC, [YA, YB], pairs_of(J), method="in-situ", model="auto")
+
+
+def test_chi_square_flags_an_underestimated_noise():
+    """Noise at 2 % told as 1 %: the residual is 4x the stated noise variance; the adequacy
+    test says the model or the noise model does not explain the data, and the standard errors
+    grow with sqrt(s^2)."""
+    case = small_case(5e4)
+    YC, YA, YB = small_measure(case, 0.02)
+    right = quiet(identify_joint, YC, [YA, YB], pairs_of(case[3]))
+    with pytest.warns(IllConditionedWarning, match="does not explain the data"):
+        wrong = identify_joint(YC, [YA, YB], pairs_of(case[3]), noise=0.01)
+    assert right.adequacy.adequate and right.adequacy.chi2_p > 1e-3
+    assert not wrong.adequacy.adequate and wrong.adequacy.chi2_p < 1e-6
+    assert wrong.adequacy.residual_variance == pytest.approx(4.0, rel=0.15)
+    assert wrong.k_std[1] == pytest.approx(right.k_std[1], rel=0.25)
+
+
+def test_joint_json_keys_of_the_verdicts():
+    case = small_case(5e4)
+    YC, YA, YB = small_measure(case, 0.01)
+    est = quiet(identify_joint, YC, [YA, YB], pairs_of(case[3]))
+    d = json.loads(json.dumps(est.to_dict(), allow_nan=False))
+    for p in d["pairs"]:
+        assert {"a", "b", "k", "c", "k_std", "c_std", "identifiable", "reason",
+                "diagnostics"} <= set(p)
+        assert p["identifiable"] is True and p["reason"] is None
+        assert {"k_rel_std_first_order", "k_rel_std", "profile_ratio", "k_interval",
+                "deviance_rigid", "deviance_released", "inertance_p"} <= set(p["diagnostics"])
+    assert {"residual_variance", "chi2_p", "adequate", "inertance_p", "model_used",
+            "noise_source"} <= set(d["adequacy"])
+    # direct methods give verdicts too
+    dm = quiet(identify_joint, YC, [YA, YB], pairs_of(case[3]), method="in-situ")
+    assert dm.to_dict()["pairs"][0]["identifiable"] is True
+
+
+def test_stiff_joint_fit_does_not_stop_short():
+    """Regression: a joint 30 x stiffer than the network springs leaves its damper without
+    curvature; the Levenberg-Marquardt step in it was huge, the step cap shrank the whole step
+    to nothing and the fit stopped "converged" with k 21 % off at 39 standard errors."""
+    from fbslab.models.assembly import JointCase
+
+    A, B, _, J0 = joined_networks(6, seed=0)
+    J = [Joint(J0[0].a, J0[0].b, k=3e6, c=J0[0].c)] + list(J0[1:])
+    case = JointCase(A, B, assemble([A, B], joints=J), J)
+    freq = np.arange(0.5, 200.0 + 1e-9, 1.0)
+    a, b = [j.a for j in J], [j.b for j in J]
+    nz = virtual.RelativeRMSNoise(0.01)
+    YC = virtual.measure(case[2], freq, a + b, a + b, nz, seed=0)
+    YA = virtual.measure(A, freq, a, a, nz, seed=1000)
+    YB = virtual.measure(B, freq, b, b, nz, seed=2000)
+    est = quiet(identify_joint, YC, [YA, YB], pairs_of(J))
+    kt = np.array([j.k for j in J])
+    assert est.info["converged"]
+    assert np.all(np.abs(est.k - kt) < 3 * est.k_std), (est.k / kt - 1, est.k_std / kt)
+    assert est.adequacy.adequate and np.all(est.identifiable)

@@ -166,9 +166,11 @@ def test_one_percent_noise_network(net, noisy_fit):
 
 
 def test_pitfall_lscf_damping_biased_low_under_noise(net, noisy_fit):
-    """Pitfall: LSCF damping comes out biased low under noise; the output-error refinement
-    removes the bias."""
-    _, mm = noisy_fit
+    """Pitfall: sdypy-EMA's LSCF damping comes out biased low under noise; the output-error
+    refinement removes the bias (the pLSCF, default with two references, is not biased low
+    here: its mean damping error is +3 %)."""
+    frf, _ = noisy_fit
+    mm = fit(frf, estimator="lscf")
     lscf = np.array([complex(*p) for p in mm.info["lscf_poles"]])
     lscf = lscf[np.argsort(np.abs(lscf))]
     z_lscf = -lscf.real / np.abs(lscf)
@@ -331,8 +333,12 @@ def test_pitfall_rigid_body_mode_is_no_pole_lower_residual_carries_it():
     assert np.abs(mm.regenerate(freq).data - exact).max() < 1e-6 * np.abs(exact).max()
     with warnings.catch_warnings():  # the wrong model may also push poles to their bounds
         warnings.simplefilter("ignore", UserWarning)
-        no_lr = fit(frf, max_order=10, lower_residual=False)
-    assert np.abs(no_lr.regenerate(freq).data - exact).max() > 0.1 * np.abs(exact).max()
+        try:
+            no_lr = fit(frf, max_order=10, lower_residual=False)
+        except FitError as exc:  # poles on their bounds are never reported as modes
+            assert "no stable mode left" in str(exc)
+        else:
+            assert np.abs(no_lr.regenerate(freq).data - exact).max() > 0.1 * np.abs(exact).max()
 
 
 def test_pitfall_lscf_assumes_lines_at_multiples_of_df(net):
@@ -381,7 +387,7 @@ def test_pitfall_narrow_band_far_from_zero_needs_zoom(net):
 
 
 # ============================================================================ picker
-def test_n_modes_keeps_the_most_populated_and_reports_the_rest(net, noisy_fit):
+def test_n_modes_keeps_the_modes_that_explain_most_and_reports_the_rest(net, noisy_fit):
     frf, full = noisy_fit
     mm = fit(frf, n_modes=4)
     assert mm.n_modes == 4
@@ -389,7 +395,13 @@ def test_n_modes_keeps_the_most_populated_and_reports_the_rest(net, noisy_fit):
     assert sum("n_modes" in r for r in reasons) == 6
     picked = mm.stabilisation.picked_clusters
     dropped = [c for c in mm.stabilisation.clusters if "n_modes" in c.reason]
-    assert min(c.n_orders for c in picked) >= max(c.n_orders for c in dropped)
+    # ranked by their evidence in the data (RSS drop in noise variances), not by population
+    assert min(c.evidence for c in picked) >= max(c.evidence for c in dropped)
+    ev_full = dict(zip(np.round(full.frequencies_hz), full.info["evidence"]))
+    top4 = sorted(ev_full, key=ev_full.get)[-4:]
+    np.testing.assert_allclose(np.sort(np.round(mm.frequencies_hz)), np.sort(top4))
+    # the others stay in the model as residual poles: the fit is as good as the full one
+    assert mm.info["relative_rms_misfit"] < 1.05 * full.info["relative_rms_misfit"]
     with pytest.raises(FitError, match="11 asked"):
         fit(frf, n_modes=11)
 
@@ -568,7 +580,8 @@ def test_pseudo_poles_dropped_under_noise_when_no_mode_is_near_the_edges():
         test = mm.info["pseudo_pole_test"]
         assert not test["upper"]["keep"] and test["upper"]["gain"] < test["upper"]["penalty"]
         assert mm.n_modes == fn.size == 6
-        assert mm.residual_poles.size == 0  # no pseudo-pole left in the model
+        # no pseudo-pole left in the model (residual poles: only insignificant LSCF clusters)
+        assert mm.residual_poles.size == len(mm.info["residual_poles_lscf_hz"])
         ef.append(np.abs(mm.frequencies_hz / fn - 1).max())
         ez.append(np.abs(mm.damping_ratios / zt - 1).max())
     # measured: f within 9e-5, zeta within 1.9e-3 (with the pseudo-poles: 1.7e-4, 4.8e-3)
@@ -636,3 +649,136 @@ def test_significance_downdate_equals_the_refits(net, monkeypatch):
     slow = lsfd_mod.significance(extra, omega, Hw, "receptance", True, 3, fixed)
     np.testing.assert_allclose(fast, slow, rtol=1e-8, atol=1e-12)
     assert fast[-1] < 0.1 * fast[:-1].min()
+
+
+# ============================================================================ hard cases (issue 11)
+def _nearest(f_fit, f_true):
+    return np.array([int(np.argmin(np.abs(f_fit - f))) for f in f_true])
+
+
+@pytest.fixture(scope="module")
+def twins():
+    from fbslab.modal._cases import twin_chains
+
+    return twin_chains(3, split=0.005, zeta=0.005)
+
+
+@pytest.mark.parametrize("inputs", [["L.x1", "R.x1"], ["L.x1"]])
+def test_close_pairs_half_percent_apart(twins, inputs):
+    """Pairs 0.5 % apart at 0.5 % damping, 1 % noise: all six modes within 0.05 % in frequency
+    and 10 % in damping, with two references (pLSCF, participation vectors orthogonal within
+    each pair) and with one (sdypy-EMA LSCF, LSFD residue vectors tell the pair apart)."""
+    freq = frequency_grid(1.0, 600.0, 0.25)
+    frf = measure(twins, freq, twins.labels, inputs, noise=RelativeRMSNoise(0.01), seed=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no warning: nothing left unresolved
+        mm = fit(frf)
+    md = twins.modes()
+    fn, zt = md.natural_frequencies_hz, md.damping_ratios
+    assert mm.n_modes == 6
+    k = _nearest(mm.frequencies_hz, fn)
+    assert np.unique(k).size == 6
+    assert np.abs(mm.frequencies_hz[k] / fn - 1).max() < 5e-4
+    assert np.abs(mm.damping_ratios[k] / zt - 1).max() < 0.10
+    assert mm.info["relative_rms_misfit"] < 1.1 * 0.01  # at the noise level
+
+
+@pytest.mark.parametrize("n_in", [1, 2])
+def test_pure_noise_gives_no_mode(n_in):
+    """Complex Gaussian noise, no system: no mode (every cluster is a noise pole without
+    evidence, or never stable)."""
+    freq = frequency_grid(1.0, 1000.0, 1.0)
+    rng = np.random.default_rng(11 + n_in)
+    H = rng.standard_normal((freq.size, 4, n_in)) + 1j * rng.standard_normal((freq.size, 4, n_in))
+    frf = FRF(freq, H, [f"o{k}" for k in range(4)], [f"i{k}" for k in range(n_in)])
+    with pytest.raises(FitError, match="no stable mode"):
+        fit(frf)
+
+
+@needs_reducer
+@pytest.mark.slow
+def test_reducer_double_roots_both_reported():
+    """The rigidly coupled reducer has double roots at 650 and 970 Hz (the two stages'
+    bearing modes): with references that excite both shapes of each (A.x2, B.x4 span the
+    650 Hz eigenspace, A.x1, B.x3 the 970 Hz one) both are reported, as one pole of
+    multiplicity 2 (rank-2 residue matrix) split into two modes."""
+    full = reducer.full_model(None, "rigid")
+    freq = frequency_grid(100.0, 3500.0, 1.0)
+    md = full.modes()
+    s = (md.natural_frequencies_hz > 100) & (md.natural_frequencies_hz < 3500)
+    fn = md.natural_frequencies_hz[s]
+    frf = measure(full, freq, inputs=["A.x1", "A.x2", "B.x3", "B.x4"],
+                  noise=RelativeRMSNoise(0.01), seed=5)
+    mm = fit(frf)
+    assert mm.n_modes == fn.size == 13
+    np.testing.assert_allclose(mm.frequencies_hz, fn, rtol=5e-4)
+    assert sum(abs(f - 650.02) < 0.1 for f in mm.frequencies_hz) == 2
+    assert sum(abs(f - 970.02) < 0.1 for f in mm.frequencies_hz) == 2
+    assert mm.info["multiplicity"].count(2) == 2
+    # the two shapes of a double root are independent (MAC well below 1)
+    i650 = np.flatnonzero(np.abs(mm.frequencies_hz - 650.02) < 0.1)
+    R1, R2 = (mm.residues[:, :, k].ravel() for k in i650)
+    mac = abs(np.vdot(R1, R2)) ** 2 / (np.vdot(R1, R1).real * np.vdot(R2, R2).real)
+    assert mac < 0.5
+
+
+def _read_beam():
+    from pathlib import Path
+
+    folder = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "pyuff-beam"
+    if not folder.is_dir():
+        folder = Path("/work/shared/data/pyuff-beam")
+    cols = [np.array([complex(x) for x in (folder / f"meas_point_{k}.txt").read_text().split()])
+            for k in (1, 2, 3)]
+    return np.stack(cols, axis=1)  # (1001, 3): accelerance, 1 output x 3 impacts
+
+
+@pytest.mark.skipif(not __import__("pathlib").Path("/work/shared/data/pyuff-beam").is_dir(),
+                    reason="pyuff beam data not available")
+def test_real_measured_free_free_beam():
+    """Measured FRFs of a free-free beam (pyuff, MIT licence; one accelerometer, three impact
+    points, 0-1000 Hz at 1 Hz, accelerance): the 0 Hz line skipped, the fit finds the six
+    bending peaks near 51.5, 142, 279, 460, 687 and 959 Hz (within 1 %; the damping is below
+    the 1 Hz resolution and is not checked)."""
+    H = _read_beam()
+    freq = np.arange(H.shape[0], dtype=float)
+    frf = FRF(freq[1:], H[1:, None, :], ["1+Z"], ["1+Z", "2+Z", "3+Z"], quantity="accelerance")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        mm = fit(frf)
+    peaks = np.array([51.5, 142.0, 279.0, 460.0, 687.0, 959.0])
+    k = _nearest(mm.frequencies_hz, peaks)
+    assert np.abs(mm.frequencies_hz[k] / peaks - 1).max() < 0.01
+    assert mm.info["relative_rms_misfit"] < 0.2
+
+
+def test_unresolved_pairs_are_warned_with_band_and_multiplicity(twins):
+    """An order too low to separate the pairs (max_order=6, one reference): each merged
+    pair is named in a warning and in ``info["unresolved"]`` (band, suspected multiplicity)."""
+    freq = frequency_grid(1.0, 600.0, 0.25)
+    frf = measure(twins, freq, twins.labels, ["L.x1"], noise=RelativeRMSNoise(0.01), seed=1)
+    with pytest.warns(UserWarning, match="suspected unresolved close or repeated modes"):
+        mm = fit(frf, max_order=6, min_orders=2)
+    assert mm.n_modes == 3
+    md = twins.modes().natural_frequencies_hz
+    bands = mm.info["unresolved"]
+    assert len(bands) == 3
+    for b, pair in zip(bands, md.reshape(3, 2)):
+        assert b["band_hz"][0] < pair[0] and pair[1] < b["band_hz"][1]
+        assert b["suspected_multiplicity"] == 2 and b["misfit_to_noise"] > 3
+
+
+def test_chart_labels_never_overlap():
+    """Label positions of the stabilisation chart: order kept, at least LABEL_GAP of the axis
+    apart, inside the axis, and at the mode itself when there is room (the report's chart of
+    B had 568.8/650.0 Hz and 914.1/970.0 Hz printed over each other)."""
+    from fbslab.plot.stabilisation import LABEL_GAP, label_positions
+
+    f = np.array([568.8, 650.0, 806.2, 914.1, 970.0, 2808.7, 488.0])
+    p = label_positions(f, 100.0, 3500.0)
+    order = np.argsort(f)
+    assert np.all(np.diff(p[order]) >= LABEL_GAP * 3400.0 * (1 - 1e-12))
+    assert p.min() >= 100.0 and p.max() <= 3500.0
+    assert p[5] == pytest.approx(2808.7)  # an isolated label stays on its mode
+    crowded = label_positions(np.linspace(3490, 3499, 5), 100.0, 3500.0)
+    assert crowded.max() <= 3500.0 and np.all(np.diff(crowded) >= LABEL_GAP * 3400 * (1 - 1e-12))

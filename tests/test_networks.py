@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.linalg as sla
+from conftest import eig_condition, roundoff_tol
 
 from fbslab.errors import ValidationError
 from fbslab.models import joined_networks, random_network, spring_network, two_node
@@ -36,8 +37,10 @@ def test_spring_network_matches_element_assembly():
     m = spring_network(masses, springs, ground=ground, prefix="S.")
     M, K, C = assembled(4, masses, springs, ground)
     np.testing.assert_array_equal(m.M, M)
-    np.testing.assert_allclose(m.K, K, rtol=0, atol=1e-12 * np.abs(K).max())
-    np.testing.assert_allclose(m.C, C, rtol=0, atol=1e-12 * np.abs(C).max())
+    # element sums in another order: one rounding per element added (7 springs and grounds)
+    tol = roundoff_tol(1.0, len(springs) + len(ground))
+    np.testing.assert_allclose(m.K, K, rtol=0, atol=tol * np.abs(K).max())
+    np.testing.assert_allclose(m.C, C, rtol=0, atol=tol * np.abs(C).max())
     assert m.labels == ("S.0", "S.1", "S.2", "S.3") and m.name == "S"
     assert m.modes().n_rigid == 0
 
@@ -55,19 +58,27 @@ def test_modal_damping_gives_the_ratio_on_every_elastic_mode():
     m = spring_network(np.linspace(1.0, 2.0, n), springs, ground=[(0, 5e4)], damping_ratio=zeta)
     w2 = sla.eigh(m.K, m.M, eigvals_only=True)
     modes = m.modes()
-    np.testing.assert_allclose(modes.natural_frequencies_hz, np.sqrt(w2) / (2 * np.pi),
-                               rtol=1e-12)
-    np.testing.assert_allclose(modes.damping_ratios, zeta, rtol=1e-10)
+    # the state-space eigenvalues against eigh(K, M): both backward stable, each mode within
+    # round-off times its eigenvalue condition number; the damping ratio -Re(l)/|l| is the
+    # absolute error of l over zeta |l|: condition kappa / zeta
+    kappa = eig_condition(m)
+    np.testing.assert_array_less(np.abs(modes.natural_frequencies_hz / (np.sqrt(w2) / (2 * np.pi))
+                                        - 1), roundoff_tol(kappa, n))
+    np.testing.assert_array_less(np.abs(modes.damping_ratios / zeta - 1),
+                                 roundoff_tol(kappa / zeta, n))
     # free network: the rigid-body mode stays undamped and rigid
     free = spring_network(np.ones(4), springs[:3], damping_ratio=zeta)
     assert free.modes().n_rigid == 1
-    np.testing.assert_allclose(free.modes().damping_ratios[1:], zeta, rtol=1e-10)
+    np.testing.assert_array_less(np.abs(free.modes().damping_ratios[1:] / zeta - 1),
+                                 roundoff_tol(eig_condition(free)[1:] / zeta, 4))
 
 
 def test_rayleigh_damping_is_alpha_m_plus_beta_k():
     m = spring_network([1.0, 2.0, 3.0], [(0, 1, 1e4), (1, 2, 2e4)], ground=[(0, 1e4)],
                        rayleigh=(0.5, 1e-4))
-    np.testing.assert_allclose(m.C, 0.5 * m.M + 1e-4 * m.K, rtol=1e-14, atol=1e-15)
+    # one product and one sum per entry: a few roundings of the largest term
+    np.testing.assert_allclose(m.C, 0.5 * m.M + 1e-4 * m.K, rtol=0,
+                               atol=roundoff_tol(1.0, 2) * np.abs(m.C).max())
 
 
 # ============================================================================ random_network
@@ -81,7 +92,8 @@ def test_random_network_matrices(n):
     np.testing.assert_array_equal(m.M, np.diag(np.diag(m.M)))
     assert np.all((np.diag(m.M) >= 0.2) & (np.diag(m.M) <= 2.0))
     assert np.linalg.eigvalsh(m.K).min() > 0  # grounded: positive definite
-    assert np.linalg.eigvalsh(m.C).min() > -1e-12 * np.abs(m.C).max()
+    # positive semi-definite up to the eigensolver's round-off, c n eps ||C||
+    assert np.linalg.eigvalsh(m.C).min() > -roundoff_tol(1.0, n) * np.linalg.norm(m.C, 2)
     # Topology as recorded: off-diagonal entries exactly on the chain and the cross springs.
     info = m.info
     assert info["seed"] == n and len(info["grounded"]) == max(1, n // 3)
@@ -109,7 +121,8 @@ def test_grounded_versus_free_rigid_body_modes(seed):
     assert random_network(6, seed=seed).modes().n_rigid == 0
     free = random_network(6, seed=seed, grounded=False, cross_springs=seed)
     assert free.modes().n_rigid == 1
-    assert np.linalg.eigvalsh(free.K)[0] < 1e-9 * np.abs(free.K).max()
+    # singular up to the eigensolver's round-off, c n eps ||K||
+    assert np.linalg.eigvalsh(free.K)[0] < roundoff_tol(1.0, 6) * np.linalg.norm(free.K, 2)
 
 
 def test_random_network_options():
@@ -118,13 +131,14 @@ def test_random_network_options():
     springs = [(k, k + 1, 1e5) for k in range(4)] + [(0, 3, 1e5), (1, 4, 1e5)]
     M, K, _ = assembled(5, np.ones(5), springs, [(2, 1e5)])
     np.testing.assert_array_equal(m.M, M)
-    np.testing.assert_allclose(m.K, K, rtol=1e-14)
+    np.testing.assert_allclose(m.K, K, rtol=0, atol=roundoff_tol(1.0, 4) * np.abs(K).max())
     np.testing.assert_array_equal(m.C, 0.0)
     z = random_network(6, seed=1, dampers=None, damping_ratio=0.01, n_ground=2)
     assert len(z.info["grounded"]) == 2
-    np.testing.assert_allclose(z.modes().damping_ratios, 0.01, rtol=1e-10)
+    np.testing.assert_array_less(np.abs(z.modes().damping_ratios / 0.01 - 1),
+                                 roundoff_tol(eig_condition(z) / 0.01, 6))
     r = random_network(4, seed=1, dampers=None, rayleigh=(0.0, 1e-4))
-    np.testing.assert_allclose(r.C, 1e-4 * r.K, rtol=1e-14)
+    np.testing.assert_allclose(r.C, 1e-4 * r.K, rtol=roundoff_tol(1.0, 1))
 
 
 def test_joined_networks_is_the_assembly_through_its_joints():
@@ -141,8 +155,10 @@ def test_joined_networks_is_the_assembly_through_its_joints():
         K[ix] += two_node(j.k)
         C[ix] += two_node(j.c)
     order = AB.index(labels)
-    np.testing.assert_allclose(AB.K[np.ix_(order, order)], K, rtol=1e-14, atol=1e-9)
-    np.testing.assert_allclose(AB.C[np.ix_(order, order)], C, rtol=1e-14, atol=1e-14)
+    # one rounding per joint element added to an entry
+    tol = roundoff_tol(1.0, len(joints))
+    np.testing.assert_allclose(AB.K[np.ix_(order, order)], K, rtol=0, atol=tol * np.abs(K).max())
+    np.testing.assert_allclose(AB.C[np.ix_(order, order)], C, rtol=0, atol=tol * np.abs(C).max())
     again = joined_networks(5, seed=3, n_joints=2, grounded=False)
     assert again.joints == joints
     with pytest.raises(ValidationError, match="n_joints"):

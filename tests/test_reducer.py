@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import line_errors, roundoff_tol, synthesis_tol
 
 from fbslab import ConfigError
 from fbslab.models import reducer as r
@@ -14,17 +15,15 @@ def params():
     return r.load_parameters()
 
 
-def rel(a, b):
-    return np.abs(a - b).max() / np.abs(b).max()
-
-
 def test_mesh_stiffness_is_rank_one_along_line_of_action(params):
     p = r.derived_parameters(params)
     v = r.mesh_vector(p["alpha"], p["rb_p"], p["rb_w"])
     Km = p["k_mesh"] * np.outer(v, v)
     eig = np.linalg.eigvalsh(Km)
+    # rank decision: round-off leaves the zero eigenvalues at ~eps ||Km||, far below 1e-9
     assert np.sum(np.abs(eig) > 1e-9 * eig.max()) == 1
-    assert eig.max() == pytest.approx(p["k_mesh"] * v @ v, rel=1e-12)
+    # symmetric eigensolver: |d lambda| <= c n eps ||Km|| (Higham 2002, sec. 7 / Weyl), cond 1
+    assert eig.max() == pytest.approx(p["k_mesh"] * v @ v, rel=roundoff_tol(1.0, 6))
     # the paper's s-terms (eq. 29, as v v^T gives them): s3 = sin^2, s5 = sin cos, s7 = rb12 sin
     s, c = math.sin(p["alpha"]), math.cos(p["alpha"])
     assert Km[0, 0] == pytest.approx(p["k_mesh"] * s**2)
@@ -43,7 +42,9 @@ def test_stage_mesh_block_in_model(params):
     Kb[[0, 1, 2, 3], [0, 1, 2, 3]] -= p["k_bearing"]
     Kb[4, 4] -= p["k_shaft"]
     Kb[5, 5] -= p["k_shaft"]
-    np.testing.assert_allclose(Kb, p["k_mesh"] * np.outer(v, v), rtol=1e-12, atol=1e-3)
+    # assembled sums of O(k_bearing) terms: round-off of the largest entry, scaled by eps
+    np.testing.assert_allclose(Kb, p["k_mesh"] * np.outer(v, v), rtol=0,
+                               atol=roundoff_tol(1.0, 6) * np.abs(A.K).max())
 
 
 @pytest.mark.parametrize("side", ["A", "B"])
@@ -56,10 +57,13 @@ def test_subsystem_has_one_free_torsional_rigid_body_mode(params, side):
     # the rigid mode is pure torsion, with the gear ratio between the shafts
     shape = dict(zip(model.labels, phi[:, 0]))
     trans = [x for x in model.labels if ".x" in x or ".y" in x]
-    assert max(abs(shape[x]) for x in trans) < 1e-9 * np.abs(phi).max()
+    # a null vector from the SVD errs by eps times sigma_max / sigma_{n-1} of K (Wedin)
+    sv = np.linalg.svd(model.K, compute_uv=False)
+    tol = roundoff_tol(sv[0] / sv[-2], model.n_dof)
+    assert max(abs(shape[x]) for x in trans) < tol * np.abs(phi).max()
     pin, whl = ("A.theta12", "A.theta21") if side == "A" else ("B.theta32", "B.theta41")
     p = r.derived_parameters(params)
-    assert shape[whl] / shape[pin] == pytest.approx(-p["rb_p"] / p["rb_w"], rel=1e-9)
+    assert shape[whl] / shape[pin] == pytest.approx(-p["rb_p"] / p["rb_w"], rel=2 * tol)
 
 
 @pytest.mark.parametrize("side", ["A", "B"])
@@ -82,7 +86,11 @@ def test_assembled_equals_direct_full_model(params, coupling):
     assert full.n_dof == (15 if coupling == "rigid" else 16)
     labels = full.all_labels
     f = np.linspace(5.0, 4000.0, 300)
-    assert rel(asm.frf(f, labels, labels).data, full.frf(f, labels, labels).data) < 1e-12
+    # Two direct solves of the same system assembled in two ways: each within round-off of the
+    # truth, i.e. roundoff_tol of the FRF's condition number at that line (huge near 0 Hz,
+    # where the rigid-body mode makes K - w^2 M nearly singular).
+    err = line_errors(asm.frf(f, labels, labels).data, full.frf(f, labels, labels).data)
+    assert np.all(err <= 2 * synthesis_tol(full, f))
 
 
 @pytest.mark.parametrize("coupling", r.COUPLINGS)
@@ -91,7 +99,17 @@ def test_full_model_modal_equals_direct(params, coupling):
     f = np.linspace(1.0, 5000.0, 2500)
     d = full.frf(f).data
     m = full.frf(f, method="modal").data
-    assert rel(m, d) < 1e-10
+    # Tolerance from the conditioning, line by line (tests/conftest.py): the direct solve is the
+    # less accurate one near 0 Hz (1.35e-10 at 1 Hz on an AVX-512 Xeon against an
+    # extended-precision reference, where kappa = ||Z^-1|| (||K|| + ...) is 1e10), the modal
+    # sum is accurate to ~1e3 eps there (the rigid-body term is exact). A fixed 1e-10 held on
+    # one CPU only.
+    tol = synthesis_tol(full, f, d)
+    err = line_errors(m, d)
+    assert np.all(err <= tol), (f[np.argmax(err / tol)], np.max(err / tol))
+    # the bound is tight enough to catch a wrong modal synthesis: a stiffness off by 1e-8
+    wrong = full.with_matrices(K=full.K * (1 + 1e-8)).frf(f, method="modal").data
+    assert not np.all(line_errors(wrong, d) <= tol)
     assert full.modes().n_rigid == 1
 
 

@@ -35,6 +35,7 @@ def _check_files(summary, out):
     assert not leftovers  # no temporary file left behind
 
 
+@pytest.mark.slow  # uses the module fixture that runs every study (~40-60 s)
 @pytest.mark.parametrize("name", [n for n in studies.STUDIES if n != "shaft-stiffness"])
 def test_study_writes_its_files(runs, name):
     out, results = runs
@@ -44,6 +45,7 @@ def test_study_writes_its_files(runs, name):
     assert s["notes"]
 
 
+@pytest.mark.slow  # uses the module fixture that runs every study (~40-60 s)
 def test_validation_substructuring_is_exact(runs):
     s = runs[1]["validation"]
     assert s["max_coupling_error"] < 1e-9
@@ -53,7 +55,10 @@ def test_validation_substructuring_is_exact(runs):
     # Table 1 analogue: frequencies from the substructured FRFs = the direct model's poles
     t1 = pd.read_csv([p for p in s["tables"] if p.endswith("table1-fbslab.csv")][0])
     matched = t1[t1["status"] == "matched"]
-    assert len(matched) >= 9
+    # every mode found, both copies of the double roots at 650 and 970 Hz included (issue 11)
+    assert (t1["status"] == "matched").all(), t1
+    assert (np.abs(t1["direct_hz"] - 650.0) < 0.5).sum() == 2
+    assert (np.abs(t1["direct_hz"] - 970.0) < 0.5).sum() == 2
     assert np.abs(matched["difference_pct"]).max() < 1e-4
 
 
@@ -72,6 +77,7 @@ def test_table3_against_the_paper_and_the_exact_poles():
     assert t1["recomputed error (%)"].iloc[0] == pytest.approx(100 * 8 / 26)
 
 
+@pytest.mark.slow  # uses the module fixture that runs every study (~40-60 s)
 def test_coupling_stiffness_shifts_are_monotone(runs):
     s = runs[1]["coupling-stiffness"]
     f = s["first_coupled_mode_hz"]
@@ -102,6 +108,7 @@ def test_mode_tracking_follows_crossing_modes():
     assert tr[-1][crossed][0] < 650 < tr[0][crossed][0]
 
 
+@pytest.mark.slow  # uses the module fixture that runs every study (~40-60 s)
 def test_translational_vs_torsional_trend(runs):
     s = runs[1]["translational-vs-torsional"]
     fs = s["first_coupled_mode_shift_pct"]
@@ -110,13 +117,91 @@ def test_translational_vs_torsional_trend(runs):
 
 
 def test_cli_study_verb(tmp_path, capsys):
+    """``--config`` with a partial parameter file: the study runs on the user's set (the
+    table's base modes are those of that set's Kramer model, not of the default)."""
     out = tmp_path / "cli"
-    assert main(["study", "shaft-stiffness", "--out", str(out)]) == 0
+    cfg = tmp_path / "mine.toml"
+    cfg.write_text("[stiffness]\nmesh = 3.0e8\n[inertia]\nmotor = 5.0e-3\n")
+    assert main(["study", "shaft-stiffness", "--config", str(cfg), "--out", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert "figure:" in printed and "table:" in printed
+    assert "figure:" in printed and "table:" in printed and f"parameters: {cfg}" in printed
     assert (out / "shaft-stiffness-fig6.png").read_bytes()[:8] == PNG
     table = pd.read_csv(out / "shaft-stiffness.csv")
     assert {"base_hz", "A_hz", "B_hz", "A_change_pct", "B_change_pct"} <= set(table.columns)
+    mine = studies.load_study_parameters(cfg)
+    assert mine["stiffness"]["mesh"] == 3.0e8 and mine["stiffness"]["bearing"] == 1.0e8
+    f = np.sort(reducer.full_model(mine, "kramer").normal_modes()[0])
+    np.testing.assert_allclose(table["base_hz"], f[f > 0], rtol=1e-9)
+    f_default = np.sort(reducer.full_model(None, "kramer").normal_modes()[0])
+    assert np.abs(table["base_hz"].to_numpy() / f_default[f_default > 0] - 1).max() > 0.01
+
+
+def test_cli_study_bad_config_writes_nothing(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    for text, word in (("[stiffness]\nmesh = -1.0\n", "stiffness.mesh"),
+                       ("[stifness]\nmesh = 3e8\n", "stifness"),
+                       ("[stiffness\n", "invalid TOML")):
+        bad.write_text(text)
+        assert main(["study", "validation", "--config", str(bad), "--out",
+                     str(tmp_path / "o")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("error:") and word in err[0]
+        assert str(bad) in err[0]
+    assert main(["study", "validation", "--config", str(tmp_path / "none.toml"), "--out",
+                 str(tmp_path / "o")]) == 2
+    assert "none.toml" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def test_run_configuration_parameters_are_accepted(tmp_path):
+    cfg = tmp_path / "run.toml"
+    cfg.write_text("[noise]\nlevel = 0.02\n[parameters.stiffness]\nbearing = 2.0e8\n")
+    p = studies.load_study_parameters(cfg)
+    assert p["stiffness"]["bearing"] == 2.0e8 and p["stiffness"]["mesh"] == 2.0e8
+    full = studies.load_study_parameters(
+        "src/fbslab/data/reducer_updated.toml")  # a complete parameter file
+    assert full == studies.updated_parameters()
+
+
+@pytest.mark.slow  # uses the module fixture that runs every study (~40-60 s)
+def test_validation_writes_table3_of_the_updated_and_original_sets(runs):
+    out, results = runs
+    t = pd.read_csv(out / "table3.csv")
+    assert {"system", "mode", "paper_hz", "fbslab_hz", "difference_pct"} <= set(t.columns)
+    assert list(t["system"].unique()) == ["A", "B", "AB"]
+    assert [int((t["system"] == k).sum()) for k in ("A", "B", "AB")] == [8, 8, 15]
+    nz = t["paper_hz"] > 0
+    assert t.loc[nz, "difference_pct"].abs().max() < 1.0  # the updated set
+    ref = studies.table3_modes(None)  # the original set: the embedded default
+    np.testing.assert_allclose(t["original_hz"], ref["fbslab_hz"], rtol=1e-9)
+    assert t.loc[nz, "original_difference_pct"].abs().max() > 50
+    assert t.loc[nz, "physical_difference_pct"].abs().max() > 40
+    # the CSV holds 10 significant digits: |d pct| <= 100 * 5e-10 * (f / f_paper) ~ 5e-8
+    np.testing.assert_allclose(t["difference_pct"], 100 * (t["fbslab_hz"] / t["paper_hz"] - 1),
+                               rtol=0, atol=1e-6)
+    floor = pd.read_csv(out / "table3-floor.csv")
+    assert (floor["floor_excess_pct"] > 5).any()
+    par = pd.read_csv(out / "table3-parameters.csv").set_index("parameter")
+    assert par.loc["stiffness.shaft_torsion", "updated"] == 1e5
+
+
+def test_study_files_are_published_all_or_nothing(tmp_path):
+    """A failure while writing the second file leaves nothing: not the first file, not the
+    folder, no staging leftovers."""
+    from matplotlib.figure import Figure
+
+    class Broken(pd.DataFrame):
+        def to_csv(self, *a, **k):
+            raise OSError("disk full")
+
+    fig = Figure()
+    fig.add_subplot().plot([0, 1])
+    out = tmp_path / "o"
+    with pytest.raises(OSError, match="disk full"):
+        studies._write(out, {"a": fig}, {"b": Broken({"x": [1.0]})})
+    assert not out.exists() and not list(tmp_path.iterdir())
+    figs, tabs = studies._write(out, {"a": fig}, {"b": pd.DataFrame({"x": [1.0]})})
+    assert sorted(p.name for p in out.iterdir()) == ["a.png", "b.csv"]
 
 
 def test_cli_rejects_an_unknown_study(tmp_path, capsys):
@@ -159,3 +244,20 @@ def test_plot_helpers(tmp_path):
         save_figure(fig, tmp_path / "missing" / "f.png")
     with pytest.raises(ValidationError, match="panels"):
         frf_figure([[c]], titles=["a", "b"])
+
+
+def test_compute_then_render(tmp_path):
+    """compute() writes nothing; render() writes every file of the result and the summary."""
+    from matplotlib.figure import Figure
+
+    with pytest.raises(ValidationError, match="nope"):
+        studies.compute("nope")
+    fig = Figure()
+    fig.add_subplot().plot([0, 1])
+    res = studies.StudyResult("validation", {"f": fig}, {"t": pd.DataFrame({"x": [1.0]})},
+                              {"notes": ["n"]}, 0.5)
+    s = studies.render(res, tmp_path / "o")
+    assert s["study"] == "validation" and s["notes"] == ["n"] and s["time_s"] >= 0.5
+    assert s["figures"] == [str(tmp_path / "o" / "f.png")]
+    assert s["tables"] == [str(tmp_path / "o" / "t.csv")]
+    assert (tmp_path / "o" / "f.png").read_bytes()[:8] == PNG

@@ -8,6 +8,7 @@ import json
 
 import numpy as np
 import pytest
+from conftest import frf_condition, roundoff_tol
 
 from fbslab import FRF, LumpedModel
 from fbslab.errors import LabelError, ValidationError
@@ -38,7 +39,8 @@ FREQ = frequency_grid(1.0, 1000.0, 0.5)
 def test_frequency_grid_inclusive_and_uniform():
     f = frequency_grid(2.0, 10.0, 0.5)
     assert f[0] == 2.0 and f[-1] == 10.0 and f.size == 17
-    np.testing.assert_allclose(np.diff(f), 0.5, rtol=0, atol=1e-15)
+    # lines fmin + k df: one rounding of each line, eps |f|
+    np.testing.assert_allclose(np.diff(f), 0.5, rtol=0, atol=roundoff_tol(1, 2) * f[-1])
     assert frequency_grid(1.0, 10.4, 1.0)[-1] == 10.0  # fmax off the grid is not exceeded
 
 
@@ -64,7 +66,7 @@ def test_quantity_is_measured_and_noise_is_relative_to_it():
     m = _model()
     acc = measure(m, FREQ, inputs=["S.x1"], quantity="accelerance")
     np.testing.assert_allclose(acc.data, m.frf(FREQ, inputs=["S.x1"], quantity="accelerance").data,
-                               rtol=1e-13, atol=0)
+                               rtol=roundoff_tol(1, 4), atol=0)  # the same synthesis, x (i w)^2
     noisy = measure(m, FREQ, inputs=["S.x1"], noise=RelativeRMSNoise(0.05), seed=1,
                     quantity="accelerance")
     n = noisy.data - acc.data
@@ -152,8 +154,10 @@ def test_blocks_get_independent_noise_and_entries_are_consistent():
     # a block measured alone carries the same noise as inside the full block
     sub = measure(m, FREQ, outputs=["S.x2"], inputs=["S.theta1"], noise=RelativeRMSNoise(0.01),
                   seed=4)
+    # same noise; the exact parts are solves with one or all right-hand sides: round-off of
+    # the FRF's condition number (tests/conftest.py)
     np.testing.assert_allclose(sub.data[:, 0, 0], full.block(["S.x2"], ["S.theta1"])[:, 0, 0],
-                               rtol=1e-14)
+                               rtol=roundoff_tol(frf_condition(m, FREQ).max(), m.n_dof))
     # the same labels on another model (a subsystem vs the assembly) get other noise
     other = measure(_model().renamed(name="T"), FREQ, noise=RelativeRMSNoise(0.01), seed=4)
     v = (other.data - exact) / (0.01 * rms)
@@ -209,8 +213,13 @@ def test_h1_without_noise_is_exact_with_unit_coherence():
     freq = frequency_grid(2.0, 600.0, 2.0)
     res = measure_h1(m, freq, inputs=["S.x1", "S.theta1"], averages=3, output_noise=0.0, seed=1)
     exact = m.frf(freq, inputs=["S.x1", "S.theta1"]).data
-    np.testing.assert_allclose(res.frf.data, exact, rtol=0, atol=1e-12 * np.abs(exact).max())
-    np.testing.assert_allclose(res.coherence, 1.0, atol=1e-10)
+    # time signals through an FFT and back: error eps log2(n_t) of the signal's norm (Higham
+    # 2002, sec. 24.1), then sums over the averages and one division
+    n_t = 2 * freq[-1] / (freq[1] - freq[0])
+    tol = roundoff_tol(np.log2(n_t), 3 + 2)
+    np.testing.assert_allclose(res.frf.data, exact, rtol=0, atol=tol * np.abs(exact).max())
+    # |G_xf|^2 / (G_xx G_ff) of exactly proportional spectra: a few roundings below 1
+    np.testing.assert_allclose(res.coherence, 1.0, atol=roundoff_tol(1, 3 + 4))
     assert res.frf.provenance["estimator"] == "H1" and res.frf.provenance["averages"] == 3
 
 

@@ -18,6 +18,7 @@ from collections.abc import Sequence
 
 from . import __version__, commands
 from .errors import FbslabError
+from .progress import configure as configure_progress
 
 __all__ = ["main", "build_parser"]
 
@@ -41,7 +42,8 @@ def _command_modules() -> list:
         mod = importlib.import_module(f"{commands.__name__}.{info.name}")
         if hasattr(mod, "NAME") and hasattr(mod, "run"):
             mods.append(mod)
-    order = {"run": 0, "couple": 1, "fit": 2, "identify-joint": 3, "study": 4}
+    order = {"run": 0, "couple": 1, "fit": 2, "identify-joint": 3, "study": 4, "convert": 5,
+             "plot": 6}
     return sorted(mods, key=lambda m: (order.get(m.NAME, 99), m.NAME))
 
 
@@ -67,6 +69,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not getattr(args, "_run", None):
             parser.print_help()
             return 2
+        configure_progress(args)  # a verb's --quiet (fbslab.progress)
         return int(args._run(args) or 0)
     except _UsageError as exc:
         print(f"error: {exc}", file=sys.stderr)

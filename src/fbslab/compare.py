@@ -1,7 +1,7 @@
 """Comparison of predicted FRFs and natural frequencies with a reference (the ground truth).
 
 FRF correlation, per ``(output, input)`` entry, batched over entries and lines
-----------------------------------------------------------------------------
+------------------------------------------------------------------------------
 * FRAC, the frequency response assurance criterion (Zang, Grafe & Imregun 2001, "Frequency-
   domain criteria for correlating and updating dynamic finite element models", MSSP 15(1),
   139-155; Heylen, Lammens & Sas, *Modal Analysis Theory and Testing*)::
@@ -15,6 +15,29 @@ FRF correlation, per ``(output, input)`` entry, batched over entries and lines
 * relative errors (:func:`relative_error`): pointwise ``|dH| / |H_ref|`` (blows up at the
   anti-resonances of the reference), per line ``||dH(w)||_F / ||H_ref(w)||_F`` over the
   block, per entry ``||dH_jk||_2 / ||H_ref_jk||_2`` over the lines, or global.
+
+Mode shapes
+-----------
+Shapes are columns of an ``(n_dof, m)`` array (the layout of
+:attr:`fbslab.modal.ModalModel.shapes`), real or complex; a 1-D array is one mode.
+
+* MAC, the modal assurance criterion (Allemang & Brown 1982; Allemang 2003, "The modal
+  assurance criterion -- twenty years of use and abuse", Sound and Vibration 37(8), 14-23,
+  eq. 1)::
+
+      MAC_jk = | phi_j^H psi_k |^2 / ( (phi_j^H phi_j) (psi_k^H psi_k) )
+
+  in [0, 1]; 1 for shapes equal up to a complex scale, 0 for orthogonal ones (:func:`mac`).
+* MPC, the modal phase collinearity (Pappa, Elliott & Schenk 1993, "Consistent-mode indicator
+  for the eigensystem realization algorithm", J. Guidance, Control, and Dynamics 16(5),
+  852-858): with ``x = Re psi``, ``y = Im psi``, ``S_xx = x.x``, ``S_yy = y.y``,
+  ``S_xy = x.y`` and ``lambda_1,2`` the eigenvalues of ``[[S_xx, S_xy], [S_xy, S_yy]]``,
+  ``MPC = ((lambda_1 - lambda_2) / (lambda_1 + lambda_2))^2``, which equals::
+
+      MPC = | psi^T psi |^2 / ( psi^H psi )^2
+
+  in [0, 1]; 1 for a shape whose entries share one phase (up to 180 deg), a normal mode;
+  lower for complex modes (:func:`mpc`).
 
 Natural frequencies
 -------------------
@@ -51,6 +74,8 @@ from .frf import FRF, check_same_lines
 
 __all__ = [
     "frac",
+    "mac",
+    "mpc",
     "db_error",
     "db_error_stats",
     "relative_error",
@@ -151,6 +176,80 @@ def frac(pred: FRF | np.ndarray, ref: FRF | np.ndarray, band: tuple[float, float
     with np.errstate(divide="ignore", invalid="ignore"):
         out = np.where(den > 0, np.abs(cross) ** 2 / np.where(den > 0, den, 1.0), np.nan)
     return np.minimum(out, 1.0)  # round-off can exceed 1 by an ulp
+
+
+def _shapes(x: Any, what: str) -> np.ndarray:
+    try:
+        a = np.asarray(x, dtype=complex)
+    except (TypeError, ValueError):
+        raise ValidationError(f"{what}: not a numeric array") from None
+    if a.ndim == 1:
+        a = a[:, None]
+    if a.ndim != 2 or a.size == 0:
+        raise ValidationError(f"{what}: expected shapes of shape (n_dof, m), got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValidationError(f"{what}: non-finite value")
+    return a
+
+
+def mac(phi: Any, psi: Any | None = None) -> np.ndarray:
+    """Modal assurance criterion between two sets of shapes (Allemang 2003, eq. 1).
+
+    ``MAC_jk = |phi_j^H psi_k|^2 / ((phi_j^H phi_j)(psi_k^H psi_k))`` (module docstring).
+
+    Parameters
+    ----------
+    phi : array_like, shape (n_dof, m) or (n_dof,)
+        Shapes, one per column, real or complex.
+    psi : array_like, shape (n_dof, p) or (n_dof,), optional
+        Second set on the same DOFs (default: ``phi`` itself, the auto-MAC).
+
+    Returns
+    -------
+    ndarray, shape (m, p)
+        In [0, 1]; NaN where a shape is identically zero.
+
+    Raises
+    ------
+    ValidationError
+        Shapes of different DOF counts, or not finite.
+    """
+    a = _shapes(phi, "phi")
+    b = a if psi is None else _shapes(psi, "psi")
+    if a.shape[0] != b.shape[0]:
+        raise ValidationError(f"mac: phi has {a.shape[0]} DOFs, psi {b.shape[0]}")
+    cross = np.abs(a.conj().T @ b) ** 2
+    na = np.einsum("ij,ij->j", a.conj(), a).real
+    nb = np.einsum("ij,ij->j", b.conj(), b).real
+    den = np.outer(na, nb)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = np.where(den > 0, cross / np.where(den > 0, den, 1.0), np.nan)
+    return np.minimum(out, 1.0)  # round-off can exceed 1 by an ulp
+
+
+def mpc(psi: Any) -> np.ndarray:
+    """Modal phase collinearity of each shape (Pappa, Elliott & Schenk 1993).
+
+    ``MPC = |psi^T psi|^2 / (psi^H psi)^2``, the closed form of
+    ``((lambda_1 - lambda_2) / (lambda_1 + lambda_2))^2`` over the eigenvalues of the
+    real/imaginary scatter matrix (module docstring). Invariant to a complex scale.
+
+    Parameters
+    ----------
+    psi : array_like, shape (n_dof, m) or (n_dof,)
+        Shapes, one per column.
+
+    Returns
+    -------
+    ndarray, shape (m,)
+        In [0, 1]: 1 for a real (normal) mode up to a complex scale; NaN for a zero shape.
+    """
+    a = _shapes(psi, "psi")
+    num = np.abs(np.einsum("ij,ij->j", a, a)) ** 2
+    den = np.einsum("ij,ij->j", a.conj(), a).real ** 2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = np.where(den > 0, num / np.where(den > 0, den, 1.0), np.nan)
+    return np.minimum(out, 1.0)
 
 
 def db_error(pred: FRF | np.ndarray, ref: FRF | np.ndarray,

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from ._util import label_tuple, validate_freq
 from ._validate import check_band
 from .errors import FRFFileError, LabelError, ValidationError
 
@@ -32,41 +33,14 @@ FORMAT = "fbslab.frf"
 VERSION = 1
 #: Power of (i omega) that turns a receptance into the quantity: H_q = (i omega)^p H_receptance.
 QUANTITIES: dict[str, int] = {"receptance": 0, "mobility": 1, "accelerance": 2}
+#: Extensions read and written by :mod:`fbslab.io` rather than as HDF5.
+_FOREIGN = (".uff", ".unv", ".csv")
 
 
-def _labels(labels: Iterable[str], what: str) -> tuple[str, ...]:
-    if isinstance(labels, str):
-        raise ValidationError(f"{what} must be a sequence of labels, got the string {labels!r}")
-    out = tuple(str(x) for x in labels)
-    seen: set[str] = set()
-    for lab in out:
-        if not lab or lab != lab.strip():
-            raise LabelError(f"{what}: invalid label {lab!r} (empty or surrounded by blanks)")
-        if lab in seen:
-            raise LabelError(f"{what}: duplicate label {lab!r}")
-        seen.add(lab)
-    return out
-
-
-def _validate_freq(freq: Any, what: str = "freq") -> np.ndarray:
-    try:
-        f = np.asarray(freq, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValidationError(f"{what}: not a numeric array ({exc})") from None
-    if f.ndim != 1 or f.size == 0:
-        raise ValidationError(f"{what}: must be a non-empty 1-D array, got shape {f.shape}")
-    if not np.all(np.isfinite(f)):
-        bad = int(np.flatnonzero(~np.isfinite(f))[0])
-        raise ValidationError(f"{what}: non-finite value at index {bad}")
-    if f[0] < 0:
-        raise ValidationError(f"{what}: negative frequency {f[0]} Hz")
-    if f.size > 1 and np.any(np.diff(f) <= 0):
-        bad = int(np.flatnonzero(np.diff(f) <= 0)[0])
-        raise ValidationError(
-            f"{what}: not strictly increasing at index {bad + 1} "
-            f"({f[bad]} Hz then {f[bad + 1]} Hz)"
-        )
-    return f
+# The label-table and frequency-axis checks live in fbslab._util (shared by every stage);
+# these private names stay for the modules that import them from here.
+_labels = label_tuple
+_validate_freq = validate_freq
 
 
 def atomic_path(path: str | os.PathLike, suffix: str = ".tmp"):
@@ -307,9 +281,18 @@ class FRF:
 
     # ------------------------------------------------------------------ file I/O
     def write(self, path: str | os.PathLike) -> None:
-        """Write the ``fbslab.frf`` v1 file atomically (temporary file, then rename)."""
+        """Write the ``fbslab.frf`` v1 file atomically (temporary file, then rename).
+
+        ``.uff`` / ``.unv`` and ``.csv`` paths are written by :func:`fbslab.io.write_frf`
+        (ASCII dataset 58; CSV) instead.
+        """
         import h5py
 
+        if Path(path).suffix.lower() in _FOREIGN:
+            from .io import write_frf
+
+            write_frf(self, path)
+            return
         strdt = h5py.string_dtype("utf-8")
         with atomic_path(path, ".h5") as tmp:
             with h5py.File(tmp, "w") as fh:
@@ -326,16 +309,26 @@ class FRF:
 
     @classmethod
     def read(cls, path: str | os.PathLike) -> FRF:
-        """Read an ``fbslab.frf`` v1 file; every defect raises :class:`FRFFileError` naming it."""
+        """Read an FRF file by its extension; every defect raises :class:`FRFFileError` naming it.
+
+        ``.uff`` / ``.unv``: universal file, dataset 58 (:func:`fbslab.io.uff.read_frf`);
+        ``.csv``: :func:`fbslab.io.csv.read_csv`; anything else (``.h5``, ``.hdf5``): the
+        ``fbslab.frf`` v1 HDF5 file. A file without the ``quantity`` attribute is a receptance.
+        """
         import h5py
 
         p = Path(path)
+        if p.suffix.lower() in _FOREIGN:
+            from .io import read_frf
+
+            return read_frf(p)
         if not p.is_file():
             raise FRFFileError(f"{p}: no such file")
         try:
             fh = h5py.File(p, "r")
         except OSError:
-            raise FRFFileError(f"{p}: not an HDF5 file") from None
+            raise FRFFileError(f"{p}: not an HDF5 file (FRF files are read by extension: "
+                               ".h5/.hdf5, .uff/.unv, .csv)") from None
         with fh:
             fmt = _attr_str(fh.attrs.get("format"))
             if fmt != FORMAT:
@@ -347,7 +340,8 @@ class FRF:
                 raise FRFFileError(f"{p}: missing or invalid version attribute {version!r}") from None
             if vnum != VERSION:
                 raise FRFFileError(f"{p}: unsupported version {vnum} (this reader knows {VERSION})")
-            quantity = _attr_str(fh.attrs.get("quantity"))
+            # the contract: a file without the quantity attribute holds a receptance
+            quantity = _attr_str(fh.attrs.get("quantity", "receptance"))
             if quantity not in QUANTITIES:
                 raise FRFFileError(f"{p}: unknown quantity {quantity!r}")
             for name in ("freq", "H", "outputs", "inputs"):
@@ -366,9 +360,69 @@ class FRF:
         if np.asarray(H).dtype.kind not in "fc" or np.asarray(freq).dtype.kind not in "fiu":
             raise FRFFileError(f"{p}: /H must be complex and /freq real")
         try:
-            return cls(freq, H, outputs, inputs, quantity, prov if isinstance(prov, dict) else {})
+            # copy=False: h5py's array is fresh, adopting it keeps one copy of a big file
+            return cls(freq, H, outputs, inputs, quantity, prov if isinstance(prov, dict) else {},
+                       copy=False)
         except ValidationError as exc:
             raise FRFFileError(f"{p}: {exc}") from None
+
+
+def write_streaming(path: str | os.PathLike, freq: Any, outputs: Sequence[str],
+                    inputs: Sequence[str], quantity: str,
+                    blocks: Iterable[tuple[slice, np.ndarray]],
+                    provenance: Mapping[str, Any] | None = None) -> None:
+    """Write an ``fbslab.frf`` v1 file whose ``/H`` arrives in blocks of frequency lines.
+
+    ``/H`` is created with its final shape (n_freq, n_out, n_in) and filled block by block, so
+    a result larger than memory can be written; the file appears only when every line has
+    been written (``atomic_path``), else nothing is left.
+
+    Parameters
+    ----------
+    path : path-like
+    freq : array_like, shape (n_freq,)
+        Lines in Hz.
+    outputs, inputs : sequence of str
+    quantity : {"receptance", "mobility", "accelerance"}
+    blocks : iterable of (slice, ndarray)
+        Disjoint slices of lines (steps of 1) and their data, shape (len, n_out, n_in).
+    provenance : mapping, optional
+        JSON-serialisable.
+    """
+    import h5py
+
+    f = _validate_freq(freq)
+    outs, ins = _labels(outputs, "outputs"), _labels(inputs, "inputs")
+    if quantity not in QUANTITIES:
+        raise ValidationError(f"quantity: unknown {quantity!r}; expected one of {', '.join(QUANTITIES)}")
+    prov = json.dumps(dict(provenance or {}))
+    shape = (f.size, len(outs), len(ins))
+    written = np.zeros(f.size, bool)
+    strdt = h5py.string_dtype("utf-8")
+    with atomic_path(path, ".h5") as tmp:
+        with h5py.File(tmp, "w") as fh:
+            fh.attrs["format"] = FORMAT
+            fh.attrs["version"] = VERSION
+            fh.attrs["quantity"] = quantity
+            fh.create_dataset("freq", data=f, dtype="float64")
+            ds = fh.create_dataset("H", shape=shape, dtype="complex128")
+            fh.create_dataset("outputs", data=list(outs), dtype=strdt)
+            fh.create_dataset("inputs", data=list(ins), dtype=strdt)
+            for sl, data in blocks:
+                lines = range(f.size)[sl]
+                if np.asarray(data).shape != (len(lines),) + shape[1:]:
+                    raise ValidationError(f"{path}: block of lines {sl} has shape "
+                                          f"{np.shape(data)}, expected {(len(lines),) + shape[1:]}")
+                if not np.all(np.isfinite(data)):
+                    k = lines[int(np.argwhere(~np.isfinite(data))[0][0])]
+                    raise ValidationError(f"{path}: non-finite value at {f[k]:g} Hz")
+                ds[sl] = data
+                written[sl] = True
+            if not written.all():
+                k = int(np.flatnonzero(~written)[0])
+                raise ValidationError(f"{path}: line {k} ({f[k]:g} Hz) was never written")
+            if provenance:
+                fh.create_group("provenance").attrs["json"] = prov
 
 
 def _attr_str(value: Any) -> str | None:
@@ -406,7 +460,22 @@ def check_same_lines(frfs: Sequence[Any], names: Sequence[str]) -> None:
     ref, rname = frfs[0], names[0]
     for frf, name in zip(frfs[1:], names[1:]):
         if not ref.same_axis(frf):
-            raise ValidationError(
-                f"frequency axes differ: {rname} has {ref.freq.size} lines "
-                f"{ref.freq[0]:g}-{ref.freq[-1]:g} Hz, {name} has {frf.freq.size} lines "
-                f"{frf.freq[0]:g}-{frf.freq[-1]:g} Hz")
+            raise ValidationError(_axis_difference(ref.freq, frf.freq, rname, name))
+
+
+def _axis_difference(a: np.ndarray, b: np.ndarray, aname: str, bname: str,
+                     rtol: float = 1e-12) -> str:
+    """Where two frequency axes differ (the test of :meth:`FRF.same_axis`): the first
+    differing line (counted from 1) with both values, and the largest difference."""
+    n = min(a.size, b.size)
+    head = (f"frequency axes differ: {aname} has {a.size} lines {a[0]:g}-{a[-1]:g} Hz, "
+            f"{bname} has {b.size} lines {b[0]:g}-{b[-1]:g} Hz; ")
+    d = np.abs(a[:n] - b[:n])
+    bad = np.flatnonzero(d > rtol * np.abs(b[:n]))
+    if bad.size == 0:  # the common lines agree: only the counts differ
+        return f"{head}their first {n} lines agree"
+    k, j = int(bad[0]), int(np.argmax(d))
+    rel = d[j] / abs(b[j]) if b[j] else float("inf")
+    return (f"{head}first differing line {k + 1}: {float(a[k])!r} Hz in {aname}, "
+            f"{float(b[k])!r} Hz in {bname}; largest difference {d[j]:.3g} Hz at line {j + 1} "
+            f"({rel:.3g} relative)")

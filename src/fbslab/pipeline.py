@@ -15,14 +15,20 @@ model -> virtual measurement -> modal fit -> coupling -> joint identification ->
    against the true values.
 6. **Comparison**: FRAC and dB errors per FRF, coupled natural frequencies (modal fit of the
    coupled prediction) against the true poles, and the report with its figures.
+
+The computation is separated from the rendering: one ``stage_*`` function per step fills a
+:class:`RunResult` (:func:`compute`: no figure, no file; what ``fbslab mc`` repeats), and
+:func:`render` writes its datasets, figures, report and summary through
+:func:`fbslab._outputs.staged_outputs`, so they appear together or not at all.
+:func:`run_pipeline` is both.
 """
 
 from __future__ import annotations
 
 import json
-import sys
 import time
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +44,8 @@ try:
 except ModuleNotFoundError:  # pragma: no cover
     import tomli as tomllib  # type: ignore[no-redef]
 
-__all__ = ["DEFAULT_CONFIG", "load_config", "run_pipeline", "PipelineResult"]
+__all__ = ["DEFAULT_CONFIG", "load_config", "setup", "compute", "render", "run_pipeline",
+           "RunResult", "PipelineResult", "Setup"]
 
 #: Every key a configuration file may set, with its default. A TOML file overrides any of them.
 DEFAULT_CONFIG: dict[str, Any] = {
@@ -55,12 +62,26 @@ DEFAULT_CONFIG: dict[str, Any] = {
         "B_inputs": ["B.x3", "B.y3", "B.theta31", "B.theta42", "B.x4"],
         # Inputs of the coupled predictions (each must be measured on its subsystem).
         "coupled_inputs": ["A.theta11", "A.x1", "B.x3", "B.x4"],
+        # How the hub DOFs (A.x2, A.y2, A.theta22 / B.x3, B.y3, B.theta31) are measured:
+        # "direct" (as such, with the same noise) or "virtual point" (reconstructed by the
+        # virtual point transformation from the sensors and impacts of [vpt], fbslab.vpt).
+        # Written to summary.json as measurement.rotations.
+        "rotations": "direct",
     },
+    # The virtual point bench (used with rotations = "virtual point"): a VPT parameter file
+    # shaped like fbslab/data/vpt.toml ("" = the embedded default) and overrides of its
+    # [errors] table (e.g. sensor_position_std = 1e-4). The channel noise is the run's [noise].
+    "vpt": {"file": "", "errors": {}},
     "fit": {"max_order": None},
     "couplings": ["rigid", "kramer", "nelson-crandall"],
     "joint": {"coupling": "kramer", "method": "forward", "band": None},
     "parameters": {},
 }
+
+#: Tables a configuration file may hold for other verbs (checked there, ignored by ``run``).
+OTHER_TABLES: dict[str, str] = {"mc": "fbslab mc (see fbslab.mc.MC_DEFAULTS)"}
+
+ROTATIONS = ("direct", "virtual point")
 
 
 def load_config(path: str | Path | None) -> dict[str, Any]:
@@ -76,9 +97,10 @@ def load_config(path: str | Path | None) -> dict[str, Any]:
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p}: invalid TOML ({exc})") from None
     for table, value in user.items():
-        if table not in DEFAULT_CONFIG:
-            raise ConfigError(f"{p}: unknown table [{table}] (known: {', '.join(DEFAULT_CONFIG)})")
-        if table in ("parameters", "couplings"):
+        if table not in DEFAULT_CONFIG and table not in OTHER_TABLES:
+            raise ConfigError(f"{p}: unknown table [{table}] "
+                              f"(known: {', '.join([*DEFAULT_CONFIG, *OTHER_TABLES])})")
+        if table in ("parameters", "couplings", *OTHER_TABLES):
             continue
         if not isinstance(value, Mapping):
             raise ConfigError(f"{p}: [{table}] must be a table")
@@ -123,6 +145,9 @@ def _check_config(cfg: Mapping[str, Any]) -> None:
         labels = cfg["measurement"][key]
         if isinstance(labels, str) or not labels:
             raise ConfigError(f"[measurement] {key}: expected a non-empty list of DOF labels")
+    rot = cfg["measurement"]["rotations"]
+    if rot not in ROTATIONS:
+        raise ConfigError(f"[measurement] rotations: unknown {rot!r} (one of {', '.join(ROTATIONS)})")
     if cfg["joint"]["coupling"] not in ("kramer", "nelson-crandall"):
         raise ConfigError(f"[joint] coupling: {cfg['joint']['coupling']!r} has no joint to "
                           "identify (kramer or nelson-crandall)")
@@ -148,209 +173,323 @@ def _noise(cfg: Mapping[str, Any]):
 
 
 class PipelineResult(dict):
-    """The summary (a dict, as written to summary.json) plus the in-memory datasets."""
+    """The summary (a dict, as written to summary.json) plus the in-memory datasets and the
+    :class:`RunResult` it was rendered from."""
 
     datasets: dict[str, FRF]
+    result: RunResult
 
 
-def run_pipeline(config: str | Path | Mapping[str, Any] | None = None,
-                 out: str | Path = "fbslab-out", progress: bool = True) -> PipelineResult:
-    """Run the main job and write report.md, figures/*.png, *.h5 and summary.json into ``out``.
+# --------------------------------------------------------------------------- result types
+@dataclass(frozen=True)
+class Setup:
+    """A checked configuration resolved into the objects the stages use."""
 
-    Parameters
-    ----------
-    config : path to a TOML file, a mapping shaped like :data:`DEFAULT_CONFIG`, or None
-    out : folder (created if needed)
-    progress : print one line per step on stderr
+    config: dict[str, Any]
+    params: dict[str, Any]
+    freq: np.ndarray          # (n_freq,) Hz
+    band: tuple[float, float]  # Hz, first and last line
+    noise: Any                # a fbslab.virtual noise model or None (noise-free)
+    dof_scale: dict[str, float] | None
+    vpt: Any = None           # fbslab.vpt.VPTSetup (errors with the run's noise) or None
 
-    Returns
-    -------
-    PipelineResult, the summary (see the README for its keys).
-    """
-    from . import compare
-    from .coupling import couple
-    from .modal import fit
-    from .virtual import frequency_grid, measure
 
-    t0 = time.perf_counter()
+@dataclass(frozen=True)
+class Models:
+    """Stage 1: the subsystems and the ground truth of every coupling model."""
+
+    A: Any                    # LumpedModel, 8 DOFs
+    B: Any
+    truth: dict[str, Any]     # coupling name -> full LumpedModel (15 or 16 DOFs)
+    labels: list[str]         # every DOF of A then B: the outputs of the coupled predictions
+    coupled_inputs: list[str]
+
+
+@dataclass
+class Subsystem:
+    """Stages 2 and 3 for one subsystem: exact and measured FRFs, fitted model, its figures."""
+
+    name: str
+    exact: FRF
+    measured: FRF
+    model: Any = None         # fbslab.modal ModalModel
+    fitted: FRF | None = None  # regenerated at the measured lines
+    row: dict[str, Any] = field(default_factory=dict)
+    summary: dict[str, Any] = field(default_factory=dict)
+    vpt: Any = None           # fbslab.vpt.VPTResult when the hub DOFs were reconstructed
+
+
+@dataclass
+class Coupled:
+    """Stages 4 and 6 for one coupling model."""
+
+    coupling: str
+    truth: FRF
+    fitted: FRF               # coupled from the fitted subsystem models
+    raw: FRF | None           # coupled from the raw noisy FRFs (None when not asked for)
+    noise_free_error: float   # exact subsystems coupled, max relative error vs the full model
+    max_condition_number: float
+    frequency_table: Any = None  # pandas DataFrame: truth_hz, coupled_hz, difference_pct, status
+    row: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class Joint:
+    """Stage 5: the joint identified from the measured assembly."""
+
+    summary: dict[str, Any]
+    estimate: Any             # fbslab.joint JointEstimate
+    truth: list[Any]          # the true joints (fbslab.coupling Joint)
+    assembly: FRF
+
+
+@dataclass
+class RunResult:
+    """Everything :func:`compute` found, before any figure or file (see :func:`render`)."""
+
+    setup: Setup
+    models: Models
+    subsystems: dict[str, Subsystem]
+    coupled: dict[str, Coupled]
+    joint: Joint | None
+    summary: dict[str, Any]   # as written to summary.json (without ``report``)
+
+    @property
+    def datasets(self) -> dict[str, FRF]:
+        """Every FRF dataset written as ``DIR/<key>.h5`` by :func:`render`."""
+        data: dict[str, FRF] = {}
+        for name, s in self.subsystems.items():
+            data[f"{name}_truth"] = s.exact
+            data[f"{name}_measured"] = s.measured
+        for name, s in self.subsystems.items():
+            if s.fitted is not None:
+                data[f"{name}_fitted"] = s.fitted
+        for c, d in self.coupled.items():
+            data[f"truth_{c}"] = d.truth
+            data[f"coupled_{c}"] = d.fitted
+        if self.joint is not None:
+            data[f"AB_measured_{self.joint.summary['coupling']}"] = self.joint.assembly
+        return data
+
+
+Say = Callable[[str], None]
+
+
+def _quiet(message: str) -> None:
+    return None
+
+
+# --------------------------------------------------------------------------- stages
+def setup(config: str | Path | Mapping[str, Any] | None = None) -> Setup:
+    """Merge and check a configuration (path, mapping or None) and resolve its grid and noise."""
+    from .virtual import frequency_grid
+
     if isinstance(config, Mapping):
         cfg = reducer._deep_merge(json.loads(json.dumps(DEFAULT_CONFIG)), config)
     else:
         cfg = load_config(config)
-    say: Callable[[str], None] = (
-        (lambda m: print(f"[{time.perf_counter() - t0:6.1f} s] {m}", file=sys.stderr, flush=True))
-        if progress else (lambda m: None))
     _check_config(cfg)
     params = reducer.load_parameters(overrides=cfg["parameters"] or None)
-    outdir = Path(out)
-    if outdir.exists() and not outdir.is_dir():
-        raise ConfigError(f"--out: {outdir} exists and is not a folder")
     g = cfg["grid"]
     freq = frequency_grid(float(g["fmin"]), float(g["fmax"]), float(g["df"]))
-    band = (float(freq[0]), float(freq[-1]))
     noise, dof_scale = _noise(cfg)
-    couplings = list(cfg["couplings"])
-    meas = cfg["measurement"]
-    seeds = cfg["seeds"]
-    data: dict[str, FRF] = {}
-    summary: dict[str, Any] = {"config": cfg, "band_hz": list(band), "n_lines": int(freq.size)}
+    vpt_setup = None
+    if cfg["measurement"]["rotations"] == "virtual point":
+        import dataclasses
 
-    # 1. models ----------------------------------------------------------------------------
-    say("models: subsystems A, B and the full reducer for each coupling")
-    A, B = reducer.subsystems(params)
-    truth_models = {c: reducer.full_model(params, c) for c in couplings}
-    all_labels = list(A.labels) + list(B.labels)
-    cin = list(meas["coupled_inputs"])
+        from . import vpt
 
-    # 2. virtual measurement ---------------------------------------------------------------
-    say(f"virtual measurement of A and B: {freq.size} lines, noise {cfg['noise']}")
-    exact_sub = {}
-    for name, model, ins in (("A", A, meas["A_inputs"]), ("B", B, meas["B_inputs"])):
-        exact_sub[name] = model.frf(freq, model.labels, ins)
-        data[f"{name}_truth"] = exact_sub[name]
-        data[f"{name}_measured"] = measure(model, freq, model.labels, ins, noise=noise,
-                                           seed=int(seeds[name]), dof_scale=dof_scale)
+        vcfg = cfg["vpt"]
+        if not isinstance(vcfg.get("errors", {}), Mapping):
+            raise ConfigError("[vpt] errors: must be a table")
+        vpt_setup = vpt.load_setup(vcfg.get("file") or None, errors=vcfg.get("errors") or None)
+        if "noise_level" not in (vcfg.get("errors") or {}):  # the channels carry the run's noise
+            vpt_setup = dataclasses.replace(
+                vpt_setup, errors=dataclasses.replace(vpt_setup.errors, noise=noise))
+    return Setup(cfg, params, freq, (float(freq[0]), float(freq[-1])), noise, dof_scale,
+                 vpt_setup)
 
-    # 3. modal fit -------------------------------------------------------------------------
-    fitted = {}
-    sub_rows = []
-    for name, model in (("A", A), ("B", B)):
-        say(f"modal fit of {name} ({len(data[f'{name}_measured'].inputs)} references)")
-        mm = fit(data[f"{name}_measured"], max_order=cfg["fit"]["max_order"])
-        fitted[name] = mm
-        regen = mm.regenerate(freq)
-        data[f"{name}_fitted"] = regen
-        truth_f = model.modes().natural_frequencies_hz
-        truth_z = model.modes().damping_ratios
+
+def stage_models(s: Setup) -> Models:
+    """Stage 1: subsystems A and B and the full reducer for each configured coupling."""
+    A, B = reducer.subsystems(s.params)
+    truth = {c: reducer.full_model(s.params, c) for c in s.config["couplings"]}
+    return Models(A, B, truth, list(A.labels) + list(B.labels),
+                  list(s.config["measurement"]["coupled_inputs"]))
+
+
+def _measure_subsystem(name: str, model: Any, freq: np.ndarray, inputs: list[str], *, noise: Any,
+                       seed: int, dof_scale: Mapping[str, float] | None,
+                       rotations: str = "direct", vpt_setup: Any = None
+                       ) -> tuple[FRF, FRF, Any]:
+    """The exact and the virtually measured FRFs of subsystem ``name`` ("A" or "B") at every
+    DOF for ``inputs``.
+
+    ``rotations="direct"``: the rotational DOFs are measured as such (noise on every entry).
+    ``"virtual point"``: the hub DOFs are reconstructed from the hub's sensors and impacts
+    (:func:`fbslab.vpt.measure_interface`, with the bench errors of ``vpt_setup``); the other
+    DOFs are measured as with ``"direct"``.
+
+    Returns
+    -------
+    (exact, measured, vpt_result) : FRF, FRF, fbslab.vpt.VPTResult or None
+        The FRFs have shape (n_freq, n_dof, len(inputs)); ``exact`` is the unloaded model's.
+    """
+    from .virtual import measure
+
+    exact = model.frf(freq, model.labels, inputs)
+    if rotations == "virtual point":
+        from . import vpt
+
+        res = vpt.measure_interface(
+            model, freq, model.labels, inputs, hubs=[vpt_setup.hubs[name]],
+            layouts=[vpt_setup.layouts[name]], errors=vpt_setup.errors, seed=int(seed),
+            dof_scale=dof_scale, decouple_sensor_mass=vpt_setup.decouple_sensor_mass,
+            return_result=True)
+        return exact, res.frf, res
+    measured = measure(model, freq, model.labels, inputs, noise=noise, seed=int(seed),
+                       dof_scale=dof_scale)
+    return exact, measured, None
+
+
+def stage_measurement(s: Setup, m: Models) -> dict[str, Subsystem]:
+    """Stage 2: virtual measurement of A and B (seeds ``[seeds] A`` and ``B``)."""
+    meas, seeds = s.config["measurement"], s.config["seeds"]
+    out = {}
+    for name, model, ins in (("A", m.A, meas["A_inputs"]), ("B", m.B, meas["B_inputs"])):
+        exact, measured, res = _measure_subsystem(
+            name, model, s.freq, list(ins), noise=s.noise, seed=int(seeds[name]),
+            dof_scale=s.dof_scale, rotations=meas["rotations"], vpt_setup=s.vpt)
+        out[name] = Subsystem(name, exact, measured, vpt=res)
+    return out
+
+
+def stage_fit(s: Setup, m: Models, subs: dict[str, Subsystem], say: Say = _quiet) -> None:
+    """Stage 3: modal fit of each measured subsystem, regenerated at the measured lines; fills
+    ``model``, ``fitted``, ``row`` and ``summary`` of each :class:`Subsystem`."""
+    from . import compare
+    from .modal import fit
+
+    band = s.band
+    for name, model in (("A", m.A), ("B", m.B)):
+        sub = subs[name]
+        say(f"modal fit of {name} ({len(sub.measured.inputs)} references)")
+        mm = fit(sub.measured, max_order=s.config["fit"]["max_order"])
+        regen = mm.regenerate(s.freq)
+        modes = model.modes()
+        truth_f, truth_z = modes.natural_frequencies_hz, modes.damping_ratios
         inband = (truth_f >= band[0]) & (truth_f <= band[1])
         table = compare.match_frequencies(truth_f[inband], mm.frequencies_hz, rtol=0.02,
                                           names=("truth", "fitted"))
-        err_raw = _rms_rel(data[f"{name}_measured"].data, exact_sub[name].data)
-        err_fit = _rms_rel(regen.data, exact_sub[name].data)
         matched = table[table.status == "matched"]
-        zeta = []
-        for ft in matched["truth_hz"]:
-            k = int(np.argmin(np.abs(truth_f - ft)))
-            j = int(np.argmin(np.abs(mm.frequencies_hz - ft)))
-            zeta.append(100 * (mm.damping_ratios[j] - truth_z[k]) / truth_z[k])
-        sub_rows.append({
+        ft = matched["truth_hz"].to_numpy(float)
+        k = np.argmin(np.abs(truth_f[None, :] - ft[:, None]), axis=1)
+        j = np.argmin(np.abs(mm.frequencies_hz[None, :] - ft[:, None]), axis=1)
+        zeta = 100 * (mm.damping_ratios[j] - truth_z[k]) / truth_z[k]
+        err_raw = _rms_rel(sub.measured.data, sub.exact.data)
+        err_fit = _rms_rel(regen.data, sub.exact.data)
+        sub.model, sub.fitted = mm, regen
+        sub.row = {
             "subsystem": name, "modes_in_band": int(inband.sum()),
             "modes_found": int(len(matched)),
             "spurious": int((table.status == "extra").sum()),
             "max_frequency_error_pct": float(np.abs(matched["difference_pct"]).max()),
-            "max_damping_error_pct": float(np.max(np.abs(zeta))) if zeta else None,
+            "max_damping_error_pct": float(np.max(np.abs(zeta))) if zeta.size else None,
             "rms_error_measured": err_raw, "rms_error_fitted": err_fit,
             "denoising_gain": err_raw / err_fit,
-        })
-        summary.setdefault("fit", {})[name] = {
+        }
+        sub.summary = {
             "frequencies_hz": mm.frequencies_hz.tolist(),
             "damping_ratios": mm.damping_ratios.tolist(),
             "truth_frequencies_hz": truth_f[inband].tolist(),
-            **sub_rows[-1],
+            **sub.row,
         }
 
-    # 4. coupling --------------------------------------------------------------------------
-    coupled: dict[str, dict[str, Any]] = {}
-    noise_free_err = 0.0
-    for c in couplings:
-        say(f"coupling A and B: {c}")
-        rigid, joints = reducer.interface(params, c)
-        ifaces = list(rigid) + list(joints)
-        truth = truth_models[c].frf(freq, all_labels, cin)
-        exact_pred = couple([exact_sub["A"], exact_sub["B"]], ifaces, all_labels, cin)
-        raw_pred = couple([data["A_measured"], data["B_measured"]], ifaces, all_labels, cin)
-        fit_pred, info = couple([data["A_fitted"], data["B_fitted"]], ifaces, all_labels, cin,
-                                return_info=True)
-        err = compare.max_relative_error(exact_pred, truth)
-        noise_free_err = max(noise_free_err, float(err))
-        data[f"truth_{c}"] = truth
-        data[f"coupled_{c}"] = fit_pred
-        coupled[c] = {"truth": truth, "fitted": fit_pred, "raw": raw_pred,
-                      "noise_free_error": float(err),
-                      "max_condition_number": info.max_cond}
 
-    # 5. comparison of the coupled predictions ---------------------------------------------
-    cmp_rows = []
-    for c in couplings:
+def stage_coupling(s: Setup, m: Models, subs: dict[str, Subsystem], *, raw: bool = True,
+                   say: Say = _quiet) -> dict[str, Coupled]:
+    """Stage 4: LM-FBS coupling of the fitted (and, if ``raw``, of the raw measured) subsystems
+    through each coupling model, and of the exact ones (the method's own error)."""
+    from . import compare
+    from .coupling import couple
+
+    out = {}
+    labels, cin = m.labels, m.coupled_inputs
+    A, B = subs["A"], subs["B"]
+    for c in s.config["couplings"]:
+        say(f"coupling A and B: {c}")
+        rigid, joints = reducer.interface(s.params, c)
+        ifaces = list(rigid) + list(joints)
+        truth = m.truth[c].frf(s.freq, labels, cin)
+        exact_pred = couple([A.exact, B.exact], ifaces, labels, cin)
+        raw_pred = couple([A.measured, B.measured], ifaces, labels, cin) if raw else None
+        fit_pred, info = couple([A.fitted, B.fitted], ifaces, labels, cin, return_info=True)
+        out[c] = Coupled(c, truth, fit_pred, raw_pred,
+                         float(compare.max_relative_error(exact_pred, truth)), info.max_cond)
+    return out
+
+
+def stage_comparison(s: Setup, m: Models, coupled: dict[str, Coupled], say: Say = _quiet) -> None:
+    """Stage 6: FRAC, RMS errors and coupled natural frequencies (modal fit of each prediction
+    against the exact poles); fills ``frequency_table`` and ``row`` of each :class:`Coupled`."""
+    from . import compare
+
+    band = s.band
+    for c, d in coupled.items():
         say(f"comparison with the truth: {c} (FRAC, coupled natural frequencies)")
-        d = coupled[c]
-        fr_fit = compare.frac(d["fitted"], d["truth"])
-        fr_raw = compare.frac(d["raw"], d["truth"])
-        tm = truth_models[c].modes()
-        tf = tm.natural_frequencies_hz
-        inband = (tf >= band[0]) & (tf <= band[1])
-        truth_unique = _distinct(tf[inband])
-        est = compare.natural_frequencies(d["fitted"], band=band, method="fit")
+        tf = m.truth[c].modes().natural_frequencies_hz
+        truth_unique = _distinct(tf[(tf >= band[0]) & (tf <= band[1])])
+        est = compare.natural_frequencies(d.fitted, band=band, method="fit")
         table = compare.match_frequencies(truth_unique, est.frequencies_hz, rtol=0.02,
                                           names=("truth", "coupled"))
         matched = table[table.status == "matched"]
-        d["frequency_table"] = table
-        row = {
+        d.frequency_table = table
+        d.row = {
             "coupling": c,
-            "noise_free_error": d["noise_free_error"],
-            "frac_min": float(np.nanmin(fr_fit)),
-            "frac_min_raw": float(np.nanmin(fr_raw)),
-            "rms_error": _rms_rel(d["fitted"].data, d["truth"].data),
-            "rms_error_raw": _rms_rel(d["raw"].data, d["truth"].data),
+            "noise_free_error": d.noise_free_error,
+            "frac_min": float(np.nanmin(compare.frac(d.fitted, d.truth))),
+            "frac_min_raw": (float(np.nanmin(compare.frac(d.raw, d.truth)))
+                             if d.raw is not None else None),
+            "rms_error": _rms_rel(d.fitted.data, d.truth.data),
+            "rms_error_raw": _rms_rel(d.raw.data, d.truth.data) if d.raw is not None else None,
             "modes_in_band": int(truth_unique.size),
             "modes_found": int(len(matched)),
-            "natural_frequency_error_max_pct": float(np.abs(matched["difference_pct"]).max()),
-            "max_condition_number": d["max_condition_number"],
+            "natural_frequency_error_max_pct": (float(np.abs(matched["difference_pct"]).max())
+                                                if len(matched) else float("nan")),
+            "max_condition_number": d.max_condition_number,
         }
-        cmp_rows.append(row)
-        summary.setdefault("coupling", {})[c] = {
-            **row, "frequencies": table.to_dict(orient="records")}
-
-    # 6. joint identification --------------------------------------------------------------
-    joint_summary, joint_est, joint_truth = _identify(cfg, params, freq, noise, dof_scale, data, say)
-
-    # outputs ------------------------------------------------------------------------------
-    summary["coupling_error_noise_free"] = noise_free_err
-    summary["natural_frequency_error_max_pct"] = max(
-        r["natural_frequency_error_max_pct"] for r in cmp_rows)
-    summary["modes_missed"] = sum(r["modes_in_band"] - r["modes_found"] for r in cmp_rows)
-    summary["frac_min"] = min(r["frac_min"] for r in cmp_rows)
-    summary["joint"] = joint_summary
-    say(f"writing {len(data)} datasets, figures and the report into {outdir}")
-    outdir.mkdir(parents=True, exist_ok=True)
-    for key, frf in data.items():
-        frf.write(outdir / f"{key}.h5")
-    from .report import write_report
-
-    summary["runtime_s"] = time.perf_counter() - t0
-    report = write_report(outdir, summary=summary, fitted=fitted, coupled=coupled,
-                          sub_rows=sub_rows, cmp_rows=cmp_rows, data=data,
-                          joint_estimate=joint_est, joint_truth=joint_truth)
-    summary["report"] = str(report)
-    summary["runtime_s"] = time.perf_counter() - t0
-    _write_json(outdir / "summary.json", summary)
-    say(f"done in {summary['runtime_s']:.1f} s: {report}")
-    result = PipelineResult(summary)
-    result.datasets = data
-    return result
 
 
-def _identify(cfg, params, freq, noise, dof_scale, data, say):
-    """Identify the joint of the configured coupling from measured A, B and AB FRFs."""
+def stage_joint(s: Setup, subs: dict[str, Subsystem], say: Say = _quiet) -> Joint:
+    """Stage 5: identify the joint of ``[joint] coupling`` from a virtually measured assembly
+    (seed ``[seeds] AB``) and the measured subsystems' interface DOFs."""
     from . import joint as jmod
     from .virtual import measure
 
-    jc = cfg["joint"]
+    jc = s.config["joint"]
     c = jc["coupling"]
-    _, joints = reducer.interface(params, c)
+    _, joints = reducer.interface(s.params, c)
     pairs = [(j.a, j.b) for j in joints]
     iface_a, iface_b = [a for a, _ in pairs], [b for _, b in pairs]
     say(f"joint identification ({c}, method {jc['method']}): measuring the assembly")
-    full = reducer.full_model(params, c)
+    full = reducer.full_model(s.params, c)
     dofs = iface_a + iface_b
-    seeds = cfg["seeds"]
-    assembly = measure(full, freq, dofs, dofs, noise=noise, seed=int(seeds["AB"]),
-                       dof_scale=dof_scale)
-    data[f"AB_measured_{c}"] = assembly
-    subs = [data["A_measured"].select(iface_a, iface_a), data["B_measured"].select(iface_b, iface_b)]
+    if s.vpt is not None:  # both hubs instrumented, as on the subsystems
+        from . import vpt
+
+        assembly = vpt.measure_interface(
+            full, s.freq, dofs, dofs, hubs=[s.vpt.hubs["A"], s.vpt.hubs["B"]],
+            layouts=[s.vpt.layouts["A"], s.vpt.layouts["B"]], errors=s.vpt.errors,
+            seed=int(s.config["seeds"]["AB"]), dof_scale=s.dof_scale,
+            decouple_sensor_mass=s.vpt.decouple_sensor_mass)
+    else:
+        assembly = measure(full, s.freq, dofs, dofs, noise=s.noise,
+                           seed=int(s.config["seeds"]["AB"]), dof_scale=s.dof_scale)
+    sub_frfs = [subs["A"].measured.select(iface_a, iface_a),
+                subs["B"].measured.select(iface_b, iface_b)]
     band = tuple(jc["band"]) if jc["band"] else None
     try:
-        est = jmod.identify_joint(assembly, subs, pairs, method=jc["method"], band=band)
+        est = jmod.identify_joint(assembly, sub_frfs, pairs, method=jc["method"], band=band)
     except FbslabError as exc:
         raise FbslabError(f"joint identification failed: {exc}") from None
     out = est.to_dict()
@@ -361,7 +500,130 @@ def _identify(cfg, params, freq, noise, dof_scale, data, say):
         p["k_error_pct"] = 100 * (p["k"] - j.k) / j.k
         p["c_error_pct"] = 100 * (p["c"] - j.c) / j.c if j.c else None
     out["coupling"] = c
-    return out, est, joints
+    return Joint(out, est, list(joints), assembly)
+
+
+def _measurement_summary(cfg: Mapping[str, Any], subs: dict[str, Subsystem]) -> dict[str, Any]:
+    """``measurement`` of summary.json: how the hub DOFs were measured and, for the virtual
+    point, each hub's bench errors and consistency (fbslab.vpt)."""
+    out: dict[str, Any] = {"rotations": cfg["measurement"]["rotations"]}
+    vpts = {name: sub.vpt for name, sub in subs.items() if sub.vpt is not None}
+    if vpts:
+        out["virtual_point"] = {name: res.summary() for name, res in vpts.items()}
+    return out
+
+
+def compute(config: str | Path | Mapping[str, Any] | Setup | None = None, *,
+            raw: bool = True, say: Say = _quiet) -> RunResult:
+    """The main job's computation: every stage, no figure and no file.
+
+    Parameters
+    ----------
+    config : TOML path, mapping shaped like :data:`DEFAULT_CONFIG`, a :class:`Setup`, or None
+    raw : also couple the raw noisy FRFs (the ``*_raw`` figures of the comparison)
+    say : callable receiving one progress message per step
+
+    Returns
+    -------
+    RunResult; its ``summary`` is what summary.json holds (see the README for its keys).
+    """
+    t0 = time.perf_counter()
+    s = config if isinstance(config, Setup) else setup(config)
+    cfg = s.config
+    say("models: subsystems A, B and the full reducer for each coupling")
+    m = stage_models(s)
+    say(f"virtual measurement of A and B: {s.freq.size} lines, noise {cfg['noise']}")
+    subs = stage_measurement(s, m)
+    stage_fit(s, m, subs, say)
+    coupled = stage_coupling(s, m, subs, raw=raw, say=say)
+    stage_comparison(s, m, coupled, say)
+    joint = stage_joint(s, subs, say)
+
+    rows = [d.row for d in coupled.values()]
+    summary: dict[str, Any] = {
+        "config": cfg, "band_hz": list(s.band), "n_lines": int(s.freq.size),
+        "measurement": _measurement_summary(cfg, subs),
+        "fit": {name: sub.summary for name, sub in subs.items()},
+        "coupling": {c: {**d.row, "frequencies": d.frequency_table.to_dict(orient="records")}
+                     for c, d in coupled.items()},
+        "coupling_error_noise_free": max(r["noise_free_error"] for r in rows),
+        "natural_frequency_error_max_pct": max(r["natural_frequency_error_max_pct"] for r in rows),
+        "modes_missed": sum(r["modes_in_band"] - r["modes_found"] for r in rows),
+        "frac_min": min(r["frac_min"] for r in rows),
+        "joint": joint.summary,
+    }
+    summary["runtime_s"] = time.perf_counter() - t0
+    return RunResult(s, m, subs, coupled, joint, summary)
+
+
+def render(result: RunResult, out: str | Path, *, say: Say = _quiet) -> Path:
+    """Write the datasets (``DIR/*.h5``), the figures, ``DIR/report.md`` and
+    ``DIR/summary.json`` of a :class:`RunResult`, all together or none (staged outputs).
+
+    Returns
+    -------
+    Path of the report. ``result.summary`` gains ``report`` and the total ``runtime_s``.
+    """
+    from ._outputs import staged_outputs
+    from .report import write_report
+
+    t0 = time.perf_counter()
+    compute_s = result.summary["runtime_s"]
+    outdir = _check_out(out)
+    data = result.datasets
+    say(f"writing {len(data)} datasets, figures and the report into {outdir}")
+    with staged_outputs() as staged:
+        for key, frf in data.items():
+            frf.write(staged.path(outdir / f"{key}.h5"))
+        report = write_report(outdir, result, staged.path)
+        summary = dict(result.summary)
+        summary["report"] = str(report)
+        summary["runtime_s"] = compute_s + time.perf_counter() - t0
+        _write_json(staged.path(outdir / "summary.json"), summary)
+    result.summary.update(report=summary["report"], runtime_s=summary["runtime_s"])
+    return report
+
+
+def _check_out(out: str | Path) -> Path:
+    """The output folder, refused early when it (or its ``figures``) is a file."""
+    outdir = Path(out)
+    for p in (outdir, outdir / "figures"):
+        if p.exists() and not p.is_dir():
+            raise ConfigError(f"--out: {p} exists and is not a folder")
+    return outdir
+
+
+def run_pipeline(config: str | Path | Mapping[str, Any] | None = None,
+                 out: str | Path = "fbslab-out", progress: bool = True) -> PipelineResult:
+    """Run the main job and write ``report.md``, ``figures/*.png``, ``*.h5``, ``summary.json``
+    into ``out`` (:func:`compute`, then :func:`render`; all files appear together, or none).
+
+    Parameters
+    ----------
+    config : path to a TOML file, a mapping shaped like :data:`DEFAULT_CONFIG`, or None
+    out : folder (created if needed)
+    progress : report the steps on stderr (only when it is a terminal: fbslab.progress)
+
+    Returns
+    -------
+    PipelineResult, the summary (see the README for its keys).
+    """
+    from .progress import Progress
+
+    s = setup(config)
+    outdir = _check_out(out)
+    # one line on stderr rewritten per step (fbslab.progress: off when stderr is not a
+    # terminal, with --quiet or FBSLAB_QUIET)
+    with Progress("fbslab run", enabled=None if progress else False) as line:
+        def say(message: str) -> None:
+            line.update(note=message)
+
+        result = compute(s, say=say)
+        render(result, outdir, say=say)
+    summary = PipelineResult(result.summary)
+    summary.datasets = result.datasets
+    summary.result = result
+    return summary
 
 
 def _distinct(f: np.ndarray, rtol: float = 5e-4) -> np.ndarray:

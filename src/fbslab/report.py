@@ -3,13 +3,17 @@ figures (truth against prediction at every step)."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .frf import FRF, atomic_path
+if TYPE_CHECKING:  # pragma: no cover
+    from .pipeline import RunResult
+
+#: Maps the final path of an output to the path to write it to (``OutputSet.path``).
+PathFor = Callable[[Path], Path]
 
 __all__ = ["TARGETS", "write_report"]
 
@@ -46,25 +50,31 @@ def _table(rows: Sequence[Mapping[str, Any]], columns: Sequence[tuple[str, str, 
     return "\n".join([head, sep, *body])
 
 
-def _figures(outdir: Path, fitted, coupled, data: Mapping[str, FRF], summary,
-             joint_estimate=None, joint_truth=None) -> dict[str, str]:
-    """Draw and save the figures; returns name -> relative path."""
+def _figures(outdir: Path, result: RunResult, path_for: PathFor) -> dict[str, str]:
+    """Draw the figures and save each to ``path_for(outdir/figures/NAME.png)``; returns
+    name -> path relative to ``outdir``."""
+    import matplotlib.pyplot as plt
+
     from .plot.frf import Curve, frf_figure, save_figure
     from .plot.stabilisation import plot_stabilisation
 
+    summary = result.summary
     nz = summary["config"]["noise"]
     noise_text = f"{nz['level'] * 100:g} % noise" if nz["level"] else "no noise"
-    figdir = outdir / "figures"
-    figdir.mkdir(parents=True, exist_ok=True)
     paths: dict[str, str] = {}
+
+    def save(fig: Any, name: str) -> None:
+        save_figure(fig, path_for(outdir / "figures" / f"{name}.png"))
+        plt.close(fig)
+        paths[name] = f"figures/{name}.png"
 
     truth_style = {"color": "black", "lw": 1.6}
     meas_style = {"color": "tab:gray", "lw": 0.6, "alpha": 0.8}
     fit_style = {"color": "tab:red", "lw": 1.0, "ls": "--"}
     for name, dofs in (("A", (("A.y2", "A.y2"), ("A.theta22", "A.theta22"))),
                        ("B", (("B.y3", "B.y3"), ("B.theta31", "B.theta31")))):
-        meas, regen = data[f"{name}_measured"], data[f"{name}_fitted"]
-        truth = data.get(f"{name}_truth")
+        sub = result.subsystems[name]
+        meas, regen, truth = sub.measured, sub.fitted, sub.exact
         panels = []
         titles = []
         for o, i in dofs:
@@ -76,22 +86,24 @@ def _figures(outdir: Path, fitted, coupled, data: Mapping[str, FRF], summary,
             titles.append(f"subsystem {name}: {o}/{i}")
         fig = frf_figure(panels, titles=titles,
                          suptitle=f"Subsystem {name}: virtual measurement and modal fit")
-        paths[f"subsystem_{name}"] = str(save_figure(fig, figdir / f"subsystem_{name}.png")
-                                         .relative_to(outdir))
-        ax = plot_stabilisation(fitted[name], title=f"Stabilisation chart, subsystem {name}")
-        paths[f"stabilisation_{name}"] = str(
-            save_figure(ax.figure, figdir / f"stabilisation_{name}.png").relative_to(outdir))
+        save(fig, f"subsystem_{name}")
+        ax = plot_stabilisation(sub.model, title=f"Stabilisation chart, subsystem {name}")
+        save(ax.figure, f"stabilisation_{name}")
 
-    for c, d in coupled.items():
+    for c, d in result.coupled.items():
         panels, titles = [], []
         for o, i, what in (("A.y2", "A.x1", "radial, second bearing"),
                            ("A.theta22", "A.theta11", "torsional, coupling (A side)"),
                            ("B.y4", "A.x1", "radial, stage-2 wheel")):
-            panels.append([
-                Curve.from_frf(d["raw"], o, i, "coupled from raw noisy FRFs", **meas_style),
-                Curve.from_frf(d["truth"], o, i, "truth (full model)", **truth_style),
-                Curve.from_frf(d["fitted"], o, i, "coupled from fitted models", **fit_style),
-            ])
+            curves = []
+            if d.raw is not None:
+                curves.append(Curve.from_frf(d.raw, o, i, "coupled from raw noisy FRFs",
+                                             **meas_style))
+            curves += [
+                Curve.from_frf(d.truth, o, i, "truth (full model)", **truth_style),
+                Curve.from_frf(d.fitted, o, i, "coupled from fitted models", **fit_style),
+            ]
+            panels.append(curves)
             titles.append(f"{what}: {o}/{i}")
         row = summary["coupling"][c]
         note = (f"FRAC min {row['frac_min']:.4f}; natural frequencies within "
@@ -99,23 +111,56 @@ def _figures(outdir: Path, fitted, coupled, data: Mapping[str, FRF], summary,
                 f"{row['noise_free_error']:.1e}")
         fig = frf_figure(panels, titles=titles, ncols=3, note=note,
                          suptitle=f"Coupled prediction, {c} coupling, against the full model")
-        paths[f"coupled_{c}"] = str(save_figure(fig, figdir / f"coupled_{c}.png")
-                                    .relative_to(outdir))
-    if joint_estimate is not None:
+        save(fig, f"coupled_{c}")
+    vpts = {n: sub.vpt for n, sub in result.subsystems.items() if sub.vpt is not None}
+    if vpts:
+        from .plot.vpt import consistency_figure, layout_figure
+
+        vs = result.setup.vpt
+        names = sorted(vpts)
+        save(layout_figure([vs.hubs[n] for n in names], [vs.layouts[n] for n in names],
+                           true_layouts=[vpts[n].true_layouts[n] for n in names]), "vpt_layout")
+        cons = {n: vpts[n].consistency[n] for n in names}
+        thr = {n: vpts[n].thresholds[n] for n in names}
+        save(consistency_figure(cons, thr), "vpt_consistency")
+    if result.joint is not None:
         from .plot.joint import joint_figure
 
-        fig = joint_figure(joint_estimate, joint_truth,
+        fig = joint_figure(result.joint.estimate, result.joint.truth,
                            title="Identified joint against the truth")
-        paths["joint"] = str(save_figure(fig, figdir / "joint.png").relative_to(outdir))
+        save(fig, "joint")
     return paths
 
 
-def write_report(outdir: str | Path, *, summary: Mapping[str, Any], fitted, coupled,
-                 sub_rows, cmp_rows, data: Mapping[str, FRF], joint_estimate=None,
-                 joint_truth=None) -> Path:
-    """Write ``outdir/report.md`` and ``outdir/figures/*.png``; returns the report's path."""
+def _pct(rows: Sequence[Mapping[str, Any]], keys: Sequence[str]) -> list[dict[str, Any]]:
+    """Copies of ``rows`` with the fractions under ``keys`` in percent."""
+    return [{**r, **{k: 100 * r[k] for k in keys if r.get(k) is not None}} for r in rows]
+
+
+def write_report(outdir: str | Path, result: RunResult, path_for: PathFor | None = None) -> Path:
+    """Write the report ``outdir/report.md`` and its figures ``outdir/figures/*.png``.
+
+    Parameters
+    ----------
+    outdir : the output folder named in the report
+    result : what :func:`fbslab.pipeline.compute` returned
+    path_for : where to write each file given its final path (``OutputSet.path`` of
+        :func:`fbslab._outputs.staged_outputs`); default: the final path itself
+
+    Returns
+    -------
+    The report's final path, ``outdir/report.md``.
+    """
     outdir = Path(outdir)
-    figs = _figures(outdir, fitted, coupled, data, summary, joint_estimate, joint_truth)
+    if path_for is None:
+        def path_for(p: Path) -> Path:
+            p.parent.mkdir(parents=True, exist_ok=True)
+            return p
+    summary = result.summary
+    sub_rows = _pct([s.row for s in result.subsystems.values()],
+                    ("rms_error_measured", "rms_error_fitted"))
+    cmp_rows = _pct([d.row for d in result.coupled.values()], ("rms_error", "rms_error_raw"))
+    figs = _figures(outdir, result, path_for)
     joint = summary.get("joint") or {}
     k_err = [abs(p["k_error_pct"]) for p in joint.get("pairs", [])]
     heads = {
@@ -146,13 +191,44 @@ def write_report(outdir: str | Path, *, summary: Mapping[str, Any], fitted, coup
         lines.append("")
         lines.append(f"Coupled modes in band not found by the modal fit of the prediction: "
                      f"{summary['modes_missed']} (see the tables below).")
+    vp = summary.get("measurement", {}).get("virtual_point")
+    if vp:
+        lines += [
+            "",
+            "## Virtual point: the hub DOFs from sensors and impacts",
+            "",
+            "The hub DOFs (A.x2, A.y2, A.theta22 / B.x3, B.y3, B.theta31) are not measured as "
+            "such: they are reconstructed by the virtual point transformation (de Klerk, Rixen, "
+            "Voormeeren 2008; van der Seijs et al. 2013) from the hub's sensor channels and "
+            f"impacts, with the bench errors {', '.join(result.setup.vpt.errors.active()) or 'none'}"
+            " (fbslab/data/vpt.toml, `[vpt]`). A hub is consistent when the band indicator chi "
+            "(residual power of the channels the rigid interface modes cannot explain, over the "
+            "noise it should have) stays below its threshold; an inconsistent hub means that "
+            "the reconstruction carries errors beyond the noise (geometry, local flexibility), "
+            "which the fit and the joint error bars do not include.",
+            "",
+            "| hub | kind | chi (band) | threshold | consistent | cond |",
+            "|---|---|---|---|---|---|",
+        ]
+        for per in vp.values():
+            for h2, kinds in per.items():
+                for kind, c in kinds.items():
+                    lines.append(f"| {h2} | {kind} | {_fmt(c.get('chi_band'))} | "
+                                 f"{_fmt(c.get('chi_threshold'))} | "
+                                 f"{'yes' if c.get('consistent') else '**no**'} | "
+                                 f"{_fmt(c.get('cond'))} |")
+        lines += ["", f"![layout]({figs['vpt_layout']})", "",
+                  f"![consistency]({figs['vpt_consistency']})",
+                  "", "The error budget per bench error (each alone, then all together) is "
+                  "printed by `python benchmarks/vpt_budget.py` (README, virtual point)."]
     lines += [
         "",
         "## 1. Subsystems: virtual measurement and modal fit",
         "",
         "Each subsystem is measured at all 8 DOFs for the excitations "
         f"A: {', '.join(cfg['measurement']['A_inputs'])}; "
-        f"B: {', '.join(cfg['measurement']['B_inputs'])}; "
+        f"B: {', '.join(cfg['measurement']['B_inputs'])} (rotational DOFs measured "
+        f"{cfg['measurement'].get('rotations', 'direct')}); "
         "the modes are fitted to all references at once (LSCF poles from sdypy-EMA, fbslab's "
         "automatic stabilisation picker, output-error pole refinement, LSFD residues with a lower "
         "residual for the free torsional rigid-body mode and an upper residual for the 34 kHz "
@@ -163,12 +239,13 @@ def write_report(outdir: str | Path, *, summary: Mapping[str, Any], fitted, coup
             ("modes_found", "found", "d"), ("spurious", "spurious", "d"),
             ("max_frequency_error_pct", "max f error %", ".3g"),
             ("max_damping_error_pct", "max ζ error %", ".3g"),
-            ("rms_error_measured", "RMS error, measured", ".2e"),
-            ("rms_error_fitted", "RMS error, fitted", ".2e"),
+            ("rms_error_measured", "RMS error %, measured", ".3g"),
+            ("rms_error_fitted", "RMS error %, fitted", ".3g"),
             ("denoising_gain", "gain", ".1f"),
         ]),
         "",
-        "RMS errors are relative to the RMS of the exact FRFs over every entry and line.",
+        "RMS errors (%) are relative to the RMS of the exact FRFs over every entry and line; "
+        "gain = measured / fitted error.",
         "",
     ]
     for name in ("A", "B"):
@@ -181,21 +258,27 @@ def write_report(outdir: str | Path, *, summary: Mapping[str, Any], fitted, coup
         "each coupling model; `noise-free error` couples the exact subsystem FRFs instead "
         "(the method's own error). FRAC is computed per FRF entry (16 outputs × "
         f"{len(cfg['measurement']['coupled_inputs'])} inputs); `raw` couples the noisy FRFs "
-        "directly, without the modal fit. RMS errors are over every entry and line, relative to "
-        "the truth's RMS; they are dominated by the peaks of the lightly damped coupled modes.",
+        "directly, without the modal fit. RMS errors (%) are over every entry and line, "
+        "relative to the truth's RMS; they are dominated by the peaks of the lightly damped "
+        "coupled modes. `max cond` is the largest 2-norm condition number, over the lines, of "
+        "the interface matrix `B Y Bᵀ + Y_J` that LM-FBS inverts (fitted subsystems; exactly 1 "
+        "for a single interface DOF, as the rigid and Kramer couplings' torsional one): near 1 "
+        "the interface problem amplifies no error; a large value (> 1e6) means the interface "
+        "forces are poorly determined by the subsystem FRFs.",
         "",
         _table(cmp_rows, [
             ("coupling", "coupling", ""), ("noise_free_error", "noise-free error", ".1e"),
             ("frac_min", "FRAC min (fitted)", ".4f"), ("frac_min_raw", "FRAC min (raw)", ".3f"),
-            ("rms_error", "RMS error (fitted)", ".3f"), ("rms_error_raw", "RMS error (raw)", ".3f"),
+            ("rms_error", "RMS error % (fitted)", ".3g"),
+            ("rms_error_raw", "RMS error % (raw)", ".3g"),
             ("modes_in_band", "modes in band", "d"), ("modes_found", "found", "d"),
             ("natural_frequency_error_max_pct", "max f error %", ".3f"),
             ("max_condition_number", "max cond", ".3g"),
         ]),
         "",
     ]
-    for c, d in coupled.items():
-        rows = d["frequency_table"].to_dict(orient="records")
+    for c, d in result.coupled.items():
+        rows = d.frequency_table.to_dict(orient="records")
         lines += [f"### {c}", "", _table(rows, [
             ("truth_hz", "truth (Hz)", ".2f"), ("coupled_hz", "predicted (Hz)", ".2f"),
             ("difference_pct", "difference %", ".4f"), ("status", "", "")]), "",
@@ -226,6 +309,5 @@ def write_report(outdir: str | Path, *, summary: Mapping[str, Any], fitted, coup
         "",
     ]
     report = outdir / "report.md"
-    with atomic_path(report, ".md") as tmp:
-        tmp.write_text("\n".join(lines), "utf-8")
+    path_for(report).write_text("\n".join(lines), "utf-8")
     return report

@@ -1,17 +1,19 @@
 """The paper's studies (Bouslema et al., C. R. Mecanique 350, 2022, section 4), reproduced.
 
 Five studies, each ``study(out, params=None) -> dict`` writing PNG figures and CSV tables
-into ``out`` (atomically, all or nothing) and returning a JSON-serialisable summary:
+into ``out`` (all or nothing) and returning a JSON-serialisable summary; each is
+:func:`compute` (``name, params -> StudyResult``: figures, tables and figures of merit, nothing
+written) then :func:`render` (``StudyResult, out -> summary``: the files):
 
-=============================  ===============================================================
-``validation``                 section 4.1/4.2: substructuring (receptance coupling, LM-FBS)
-                               against the direct full model, Figure 4 kind, Tables 1 and 3
-``coupling-stiffness``         section 4.3, Figure 5: the Kramer joint's three cases + rigid
-``shaft-stiffness``            section 4.4, Figure 6: shaft torsion 1e5 / 2e5, A and B apart
-``bearing-stiffness``          section 4.5, Figures 7-8: two bearing stiffnesses, A and B apart
-``translational-vs-torsional`` section 4.6, Figures 9-11: Nelson-Crandall joint, translational
-                               4.62e4/4.62e7/4.62e9 N/m and torsional cases
-=============================  ===============================================================
+===============================  ===============================================================
+``validation``                   section 4.1/4.2: substructuring (receptance coupling, LM-FBS)
+                                 against the direct full model, Figure 4 kind, Tables 1 and 3
+``coupling-stiffness``           section 4.3, Figure 5: the Kramer joint's three cases + rigid
+``shaft-stiffness``              section 4.4, Figure 6: shaft torsion 1e5 / 2e5, A and B apart
+``bearing-stiffness``            section 4.5, Figures 7-8: two bearing stiffnesses, A and B apart
+``translational-vs-torsional``   section 4.6, Figures 9-11: Nelson-Crandall joint, translational
+                                 4.62e4/4.62e7/4.62e9 N/m and torsional cases
+===============================  ===============================================================
 
 Method common to all studies
 ----------------------------
@@ -48,15 +50,26 @@ the paper's: the subsystem mesh modes come out stiffer (1347/2987 Hz against 111
 the first coupled mode higher (324 Hz against 257-260 Hz). Each study states by how much, in
 its CSV and summary; the *trends* (which parameter moves which mode, and which way) are what
 can be compared.
+
+Table 3 by model updating
+-------------------------
+:func:`update_table3` updates the nine uncertain parameters (:data:`UPDATE_NAMES`; the shaft
+stiffness stays the paper's 1e5 N m/rad) to all 28 nonzero modes of Table 3 at once
+(:mod:`fbslab.updating`), modes paired by kind (bearing or mesh, :data:`TABLE3_KINDS`) and by
+order. The result, ``data/reducer_updated.toml`` (:func:`updated_parameters`), is within 0.8 %
+of every mode, with gear inertias 4-8 times those of solid steel gears 60 mm wide at the
+brief's geometry. Within the physical bounds (:func:`physical_bounds`) no set reaches Table 3:
+:func:`table3_floor` proves that A's 7th mode cannot fall below about 2840 Hz (paper 1950 Hz),
+and the best physical set misses it by 46 %. ``fbslab study validation`` writes all of it.
 """
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -72,9 +85,10 @@ from .compare import (
     peak_frequencies,
     relative_error,
 )
-from .errors import ValidationError
-from .frf import FRF, atomic_path
+from .errors import ConfigError, ValidationError
+from .frf import FRF
 from .models import LumpedModel, reducer
+from .progress import progress
 
 __all__ = [
     "STUDIES",
@@ -90,6 +104,19 @@ __all__ = [
     "table1",
     "table3",
     "run_study",
+    "compute",
+    "render",
+    "StudyResult",
+    "load_study_parameters",
+    "updated_parameters",
+    "physical_bounds",
+    "table3_targets",
+    "table3_modes",
+    "table3_floor",
+    "table3_report",
+    "update_table3",
+    "UPDATE_NAMES",
+    "TABLE3_KINDS",
     "validation",
     "coupling_stiffness",
     "shaft_stiffness",
@@ -133,6 +160,31 @@ PAPER: dict[str, Any] = {
 }
 
 
+@dataclass
+class StudyResult:
+    """What a study computed, before anything is written (:func:`compute`, :func:`render`).
+
+    Attributes
+    ----------
+    name : str
+        One of :data:`STUDIES`.
+    figures : dict of str to matplotlib Figure
+        By file stem (``"validation-fig4-y3"`` is written as ``validation-fig4-y3.png``).
+    tables : dict of str to DataFrame
+        By file stem (written as CSV).
+    summary : dict
+        JSON-serialisable figures of the study (``notes`` among them).
+    time_s : float
+        Compute time (s).
+    """
+
+    name: str
+    figures: dict[str, Any]
+    tables: dict[str, pd.DataFrame]
+    summary: dict[str, Any]
+    time_s: float
+
+
 def frequency_grid() -> np.ndarray:
     """The studies' lines, Hz: ``FMIN, FMIN + DF, ..., FMAX`` (shape (3999,))."""
     n = int(round((FMAX - FMIN) / DF)) + 1
@@ -148,6 +200,58 @@ def _params(params: Mapping[str, Any] | None, overrides: Mapping[str, Any] | Non
         reducer.derived_parameters(base, "A")
         reducer.derived_parameters(base, "B")
     return base
+
+
+#: Tables of a parameter file (reducer.toml).
+PARAMETER_TABLES = ("gear", "stiffness", "damping", "mass", "inertia", "coupling", "study",
+                    "subsystem")
+
+
+def load_study_parameters(path: str | Path | None) -> dict:
+    """Parameters for the studies from a TOML file, merged over the embedded default.
+
+    Two forms are accepted: a parameter file with the tables of ``reducer.toml`` (complete,
+    as ``data/reducer_updated.toml``, or partial: only the values to change), or an
+    ``fbslab run`` configuration whose ``[parameters]`` table is used (its other tables, which
+    set the virtual test, are ignored here). Unknown tables raise :class:`ConfigError`
+    naming the file and the table; invalid values, one naming the parameter.
+    """
+    if path is None:
+        return reducer.load_parameters()
+    from .pipeline import DEFAULT_CONFIG, OTHER_TABLES
+
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # pragma: no cover
+        import tomli as tomllib  # type: ignore[no-redef]
+
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"--config: {p}: no such file")
+    try:
+        user = tomllib.loads(p.read_text("utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: invalid TOML ({exc})") from None
+    if "parameters" in user:
+        over = user["parameters"]
+        if not isinstance(over, Mapping):
+            raise ConfigError(f"{p}: [parameters] must be a table")
+        others = [t for t in user if t != "parameters"
+                  and t not in DEFAULT_CONFIG and t not in OTHER_TABLES]
+        if others:
+            raise ConfigError(f"{p}: unknown table [{others[0]}]")
+    else:
+        over = user
+    for table in over:
+        if table not in PARAMETER_TABLES:
+            raise ConfigError(f"{p}: unknown parameter table [{table}] (known: "
+                              f"{', '.join(PARAMETER_TABLES)})")
+    try:
+        params = reducer.load_parameters(overrides=over)
+        reducer.derived_parameters(params, "B")
+    except ConfigError as exc:
+        raise ConfigError(f"{p}: {exc}") from None
+    return params
 
 
 def _beta(params: Mapping[str, Any]) -> float:
@@ -418,39 +522,291 @@ def table1() -> pd.DataFrame:
     }, index=pd.Index([f"F{k}" for k in range(1, pres.size + 1)], name="mode"))
 
 
+# ============================================================================ Table 3 by updating
+#: Kind of each mode of the paper's Table 3 (same order as PAPER["table3"]): "rigid" (0 Hz),
+#: "bearing" (a gear centre normal to the line of action, sqrt(k_bearing / m): the 650 and
+#: 970 Hz repeated in every system) or "mesh" (every other mode). Which of B's two 650 Hz is
+#: the bearing mode cannot be told from the printed numbers (equal values: no difference).
+TABLE3_KINDS: dict[str, str] = {"A": "rmbmbmmm", "B": "rmbmmbmm", "AB": "rmmmbbmmmbbmmmm"}
+_KIND = {"r": "rigid", "b": "bearing", "m": "mesh"}
+
+#: The reducer's parameters updated to Table 3 (dotted paths of reducer.toml). Kept at the
+#: values the paper states or the model family fixes: the shaft torsional stiffness 1e5 N m/rad
+#: (the paper's section 4.4), the gear geometry (module, teeth, pressure angle: [task]), the
+#: damping (no effect on the undamped modes) and the joints (no effect on the rigid coupling).
+UPDATE_NAMES = ("mass.pinion", "mass.wheel", "inertia.pinion", "inertia.wheel",
+                "inertia.motor", "inertia.receiver", "inertia.coupling", "stiffness.mesh",
+                "stiffness.bearing")
+
+_RHO_STEEL = 7850.0  # kg/m^3
+_FACE_WIDTH = (0.010, 0.060)  # m
+_C_PRIME = (1.0e10, 2.0e10)  # N/m^2, mesh stiffness per unit face width
+
+
+def physical_bounds(params: Mapping[str, Any] | None = None) -> dict[str, tuple[float, float,
+                                                                               str]]:
+    """Physical bounds of :data:`UPDATE_NAMES`: ``{name: (lower, upper, why)}`` (SI units).
+
+    * gear inertias: solid steel discs of the pitch radius (``rho pi r^4 b / 2``, rho = 7850
+      kg/m^3; a webbed gear is lighter), face width b from 10 mm (3.3 modules) to 60 mm (the
+      pinion's pitch diameter, b/d1 = 1, the usual limit);
+    * mesh stiffness: ``c' b`` with the mesh stiffness per unit face width c' = 1-2e10 N/m^2
+      (ISO 6336-1's c_gamma about 14-20 N/(mm um)) over the same face widths;
+    * bearing stiffness 1e7-1e9 N/m (rolling bearings of shafts this size; the paper's section
+      4.5 varies it in that range);
+    * translational masses (gear, shaft and bearing shares): from the gear alone at b = 10 mm
+      to 30 kg (pinion) / 60 kg (wheel), heavier than any shaft line of this size;
+    * motor and receiver inertias 1e-4-0.1 kg m^2 (rotors of 0.1-30 kW machines);
+    * coupling inertia 1e-7-1e-3 kg m^2.
+    """
+    d = reducer.derived_parameters(_params(params), "A")
+    b0, b1 = _FACE_WIDTH
+    disc = lambda r, b: _RHO_STEEL * math.pi * r**4 * b / 2  # noqa: E731
+    gear = lambda r, b: _RHO_STEEL * math.pi * r**2 * b  # noqa: E731
+    fw = f"solid steel disc of the pitch radius, face width {b0 * 1e3:g}-{b1 * 1e3:g} mm"
+    return {
+        "mass.pinion": (gear(d["r_p"], b0), 30.0, "from the gear alone to a heavy shaft line"),
+        "mass.wheel": (gear(d["r_w"], b0), 60.0, "from the gear alone to a heavy shaft line"),
+        "inertia.pinion": (disc(d["r_p"], b0), disc(d["r_p"], b1), fw),
+        "inertia.wheel": (disc(d["r_w"], b0), disc(d["r_w"], b1), fw),
+        "inertia.motor": (1e-4, 0.1, "rotors of 0.1-30 kW machines"),
+        "inertia.receiver": (1e-4, 0.1, "rotors of 0.1-30 kW machines"),
+        "inertia.coupling": (1e-7, 1e-3, "couplings of shafts this size"),
+        "stiffness.mesh": (_C_PRIME[0] * b0, _C_PRIME[1] * b1,
+                           "c' b, c' = 1-2e10 N/m^2 (ISO 6336), same face widths"),
+        "stiffness.bearing": (1e7, 1e9, "rolling bearings; the paper's section 4.5 range"),
+    }
+
+
+def table3_targets(rel_std: float = 0.01) -> list:
+    """Table 3 as :class:`fbslab.updating.ModalTarget` s of the models ``A``, ``B`` and ``AB``
+    (rigid coupling), paired by kind (:data:`TABLE3_KINDS`) and by order within a kind.
+
+    ``rel_std``: the relative standard deviation given to every printed frequency (1 %: the
+    paper prints them rounded to 10 Hz, and the question asked is "within a few %")."""
+    from .updating import ModalTarget, pair_by_kind, reducer_mode_kinds
+
+    out = []
+    for key in ("A", "B", "AB"):
+        f = np.asarray(PAPER["table3"][key], float)
+        kinds = [_KIND[c] for c in TABLE3_KINDS[key] if c != "r"]
+        out.append(ModalTarget(f, rel_std=rel_std, model=key, name=key,
+                               pairing=pair_by_kind(kinds, reducer_mode_kinds)))
+    return out
+
+
+def update_table3(params: Mapping[str, Any] | None = None, *, physical: bool = True,
+                  names: Sequence[str] = UPDATE_NAMES, rel_std: float = 0.01):
+    """Update the reducer's uncertain parameters to the whole of Table 3 (A, B and AB).
+
+    Parameters
+    ----------
+    params : dict, optional
+        Start (default the embedded default); starts outside the bounds are moved onto them.
+    physical : bool
+        Within :func:`physical_bounds`; False: the gear inertias unbounded (1e-5-1 kg m^2),
+        every other bound kept.
+
+    Returns
+    -------
+    fbslab.updating.UpdateResult
+    """
+    from .updating import Parameter, reducer_family, update
+
+    p = _params(params)
+    bounds = {k: v[:2] for k, v in physical_bounds(p).items() if k in names}
+    if not physical:
+        for k in ("inertia.pinion", "inertia.wheel"):
+            if k in bounds:
+                bounds[k] = (1e-5, 1.0)
+    fam = reducer_family(list(names), p)
+    pars = []
+    for par in fam.parameters.values():
+        lo, hi = bounds.get(par.name, (0.0, math.inf))
+        start = min(max(par.start, lo * (1 + 1e-9)), hi * (1 - 1e-9))
+        pars.append(Parameter(par.name, start, lo, hi))
+    return update(fam, table3_targets(rel_std), pars, max_evaluations=500)
+
+
+def table3_modes(params: Mapping[str, Any] | None = None) -> pd.DataFrame:
+    """Table 3 against the reducer at ``params``, paired by kind and order (the contract of
+    ``table3.csv``): columns ``system`` (A, B, AB), ``mode`` (1-based, the paper's order),
+    ``kind``, ``paper_hz``, ``fbslab_hz``, ``difference_pct`` (NaN for 0 Hz)."""
+    from .updating import _Problem, reducer_family
+
+    p = _params(params)
+    fam = reducer_family([], p)
+    prob = _Problem(fam, [], table3_targets())
+    ev = prob.evaluate(np.zeros(0), jacobian=False, strict=True)
+    rows = []
+    for info in ev["modal"]:
+        t = info["target"]
+        kinds = [_KIND[c] for c in TABLE3_KINDS[t.label]]
+        model_hz = np.zeros(t.frequencies_hz.size)
+        model_hz[info["elastic"]] = info["model_hz"]
+        for j, (fp, fm) in enumerate(zip(t.frequencies_hz, model_hz)):
+            rows.append({"system": t.label, "mode": j + 1, "kind": kinds[j], "paper_hz": fp,
+                         "fbslab_hz": fm,
+                         "difference_pct": 100 * (fm / fp - 1) if fp > 0 else np.nan})
+    return pd.DataFrame(rows)
+
+
+def table3_floor(bounds: Mapping[str, tuple[float, ...]] | None = None,
+                 params: Mapping[str, Any] | None = None, tol: float = 0.05) -> pd.DataFrame:
+    """Lowest natural frequencies any parameter set within ``bounds`` can give (a proof).
+
+    Rayleigh's monotonicity theorem: every eigenvalue ``lambda_k`` of ``K phi = lambda M phi``
+    (counted by rank) is non-decreasing in K and non-increasing in M in the Loewner order.
+    Each stiffness of the reducer adds a positive semi-definite term to K and each mass or
+    inertia one to M, so over a box of bounds ``lambda_k`` is smallest at the corner with every
+    stiffness at its lower bound and every mass and inertia at its upper bound. The coupling
+    inertia is first bounded by Table 3's 33,628 Hz: the top mode is largest at the opposite
+    corner, so ``I_c`` may not exceed the value that puts it there at ``(1 - tol)`` 33,628 Hz.
+
+    Returns
+    -------
+    DataFrame, one row per system and rank: ``system``, ``rank`` (1-based, ascending),
+    ``floor_hz`` (no parameter set within the bounds has a lower k-th mode), ``paper_hz``
+    (the paper's k-th frequency) and ``floor_excess_pct`` (> 100 tol: Table 3 unreachable).
+    """
+    from .updating import reducer_values
+
+    p = _params(params)
+    b = {k: v[:2] for k, v in (bounds or physical_bounds(p)).items()}
+    soft = {n: (v[1] if n.split(".")[0] in ("mass", "inertia") else v[0]) for n, v in b.items()}
+    stiff = {n: (v[0] if n.split(".")[0] in ("mass", "inertia") else v[1]) for n, v in b.items()}
+
+    def modes(values: Mapping[str, float], key: str) -> np.ndarray:
+        q = reducer_values(values, p)
+        m = reducer.stage(q, key) if key in ("A", "B") else reducer.full_model(q, "rigid")
+        return np.sort(m.normal_modes()[0])
+
+    top = (1 - tol) * max(PAPER["table3"]["A"])
+    lo, hi = b["inertia.coupling"]
+    if modes({**stiff, "inertia.coupling": lo}, "A")[-1] >= top:
+        for _ in range(80):  # bisection on ln I_c
+            mid = math.sqrt(lo * hi)
+            lo, hi = (mid, hi) if modes({**stiff, "inertia.coupling": mid}, "A")[-1] >= top \
+                else (lo, mid)
+    ic = lo
+    rows = []
+    for key in ("A", "B", "AB"):
+        f = modes({**soft, "inertia.coupling": ic}, key)
+        pap = np.sort(np.asarray(PAPER["table3"][key], float))
+        for k, (fl, fp) in enumerate(zip(f, pap)):
+            rows.append({"system": key, "rank": k + 1, "floor_hz": fl, "paper_hz": fp,
+                         "floor_excess_pct": 100 * (fl / fp - 1) if fp > 0 else np.nan,
+                         "coupling_inertia_max": ic})
+    return pd.DataFrame(rows)
+
+
+def updated_parameters() -> dict:
+    """The parameter set updated to Table 3, ``data/reducer_updated.toml`` (with its sources;
+    see :func:`update_table3`)."""
+    from importlib import resources
+
+    ref = resources.files("fbslab").joinpath("data/reducer_updated.toml")
+    with resources.as_file(ref) as path:
+        return reducer.load_parameters(path)
+
+
+def table3_report(params: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Table 3 on three parameter sets, the updated parameters and the proof of the bound.
+
+    * ``table3``: the contract table (:func:`table3_modes`) of the **updated** set
+      (:func:`updated_parameters`: ``fbslab_hz``, ``difference_pct``), with the columns
+      ``original_hz`` / ``original_difference_pct`` of ``params`` (default the embedded
+      default) and ``physical_hz`` / ``physical_difference_pct`` of the best set within
+      :func:`physical_bounds` (:func:`update_table3` from ``params``);
+    * ``parameters``: per updated parameter, the original, updated and physical values, the
+      standard errors of both fits (1 % per printed frequency), bounds and why;
+    * ``floor``: :func:`table3_floor` (no set within the physical bounds does better);
+    * ``identifiability``: of the unbounded fit (the updated set re-fitted from ``params``).
+    """
+    p = _params(params)
+    upd = updated_parameters()
+    t3 = table3_modes(upd)
+    orig = table3_modes(p)
+    phys = update_table3(p, physical=True)
+    free = update_table3(p, physical=False)
+    t3["original_hz"] = orig["fbslab_hz"].to_numpy()
+    t3["original_difference_pct"] = orig["difference_pct"].to_numpy()
+    pm = phys.table("modes")
+    t3["physical_hz"] = pm["model_hz"].to_numpy()
+    t3["physical_difference_pct"] = pm["difference_pct"].to_numpy()
+    bounds = physical_bounds(p)
+    pt, ft = phys.table(), free.table()
+    from .updating import _reducer_start
+
+    rows = []
+    for n in UPDATE_NAMES:
+        rows.append({"parameter": n, "original": _reducer_start(p, n),
+                     "updated": _reducer_start(upd, n), "updated_std": ft.loc[n, "std"],
+                     "refit_from_original": ft.loc[n, "value"],
+                     "physical": pt.loc[n, "value"], "physical_std": pt.loc[n, "std"],
+                     "physical_at_bound": pt.loc[n, "at_bound"],
+                     "lower": bounds[n][0], "upper": bounds[n][1], "bounds_why": bounds[n][2]})
+    rows.append({"parameter": "stiffness.shaft_torsion",
+                 "original": float(p["stiffness"]["shaft_torsion"]),
+                 "updated": float(upd["stiffness"]["shaft_torsion"]),
+                 "physical": float(p["stiffness"]["shaft_torsion"]),
+                 "bounds_why": "kept: the paper's value (section 4.4)"})
+    floor = table3_floor(bounds, p)
+    return {"table3": t3, "parameters": pd.DataFrame(rows), "floor": floor,
+            "identifiability": free.identifiability(), "physical": phys, "refit": free}
+
+
 # ============================================================================ output
 def _write(out: str | Path, figures: Mapping[str, Any], tables: Mapping[str, pd.DataFrame]
            ) -> tuple[list[str], list[str]]:
-    """Write figures (PNG) and tables (CSV) into ``out``: all renamed into place together
-    at the end, none if any fails."""
+    """Write figures (PNG) and tables (CSV) into ``out`` through
+    :func:`fbslab._outputs.staged_outputs`: every file is staged and all are published
+    together at the end, or none if any fails (the folder is created only then)."""
     from matplotlib import rc_context
 
+    from ._outputs import staged_outputs
     from .plot.frf import STYLE
 
     d = Path(out)
     if d.exists() and not d.is_dir():
         raise ValidationError(f"--out: {d} exists and is not a folder")
-    d.mkdir(parents=True, exist_ok=True)
     fig_paths, tab_paths = [], []
-    with contextlib.ExitStack() as stack, rc_context(STYLE):
+    with staged_outputs() as staged, rc_context(STYLE), \
+            progress("study: figures", total=len(figures)) as bar:
         for name, fig in figures.items():
             path = d / f"{name}.png"
-            tmp = stack.enter_context(atomic_path(path, suffix=".png"))
-            fig.savefig(tmp, format="png", dpi=STYLE["savefig.dpi"])
+            bar.update(0, note=f"saving {path.name}")
+            fig.savefig(staged.path(path), format="png", dpi=STYLE["savefig.dpi"])
             fig_paths.append(str(path))
+            bar.update(note=path.name)
         for name, df in tables.items():
             path = d / f"{name}.csv"
-            tmp = stack.enter_context(atomic_path(path, suffix=".csv"))
             plain = isinstance(df.index, pd.RangeIndex) and df.index.name is None
-            df.to_csv(tmp, float_format="%.10g", index=not plain)
+            df.to_csv(staged.path(path), float_format="%.10g", index=not plain)
             tab_paths.append(str(path))
     return fig_paths, tab_paths
 
 
-def _summary(name: str, out: str | Path, figs: list[str], tabs: list[str], t0: float,
-             **extra: Any) -> dict[str, Any]:
-    return {"study": name, "out": str(out), "figures": figs, "tables": tabs,
-            "time_s": round(time.perf_counter() - t0, 3), **extra}
+def _frfs_of(configs: Sequence[_Config], freq: np.ndarray, dofs: Sequence[str], study: str
+             ) -> dict[str, tuple[FRF, FRF, float]]:
+    """``{config key: config.frfs(freq, dofs, dofs)}``, with one progress step per computed
+    configuration (:mod:`fbslab.progress`: stderr, off when it is not a terminal)."""
+    out = {}
+    with progress(f"{study}: configurations", total=len(configs)) as bar:
+        for c in configs:
+            out[c.key] = c.frfs(freq, dofs, dofs)
+            bar.update(note=c.key)
+    return out
+
+
+def _collect(figures: Mapping[str, Any], tables: Mapping[str, pd.DataFrame]
+             ) -> tuple[dict[str, Any], dict[str, pd.DataFrame]]:
+    return dict(figures), dict(tables)
+
+
+def _summary(name: str, figs: Mapping[str, Any], tabs: Mapping[str, pd.DataFrame], t0: float,
+             **extra: Any) -> StudyResult:
+    return StudyResult(name, dict(figs), dict(tabs), extra, time.perf_counter() - t0)
 
 
 def _note_errors(errors: Mapping[str, float]) -> str:
@@ -546,8 +902,7 @@ def _changes(base: _Config, variants: Sequence[tuple[_Config, Callable[[float], 
 
 
 # ============================================================================ studies
-def validation(out: str | Path = DEFAULT_OUT, params: Mapping[str, Any] | None = None
-               ) -> dict[str, Any]:
+def _compute_validation(params: Mapping[str, Any] | None = None) -> StudyResult:
     """Section 4.1: substructuring against the direct full model; Tables 1 and 3.
 
     * For the three coupling models, the 16 x 16 FRF matrix coupled from the subsystem FRFs
@@ -561,9 +916,16 @@ def validation(out: str | Path = DEFAULT_OUT, params: Mapping[str, Any] | None =
       frequencies estimated from the substructured FRFs (modal fit) against the direct
       model's poles.
 
+    * Table 3 by model updating (:func:`table3_report`): ``table3.csv`` (the contract:
+      ``system, mode, paper_hz, fbslab_hz, difference_pct`` of the updated set, and the
+      columns of this run's set and of the best physical set), ``table3-parameters.csv``,
+      ``table3-floor.csv`` (the proof that the physical bounds cannot reach it) and
+      ``table3-identifiability.csv``.
+
     Files: ``validation.csv`` (errors), ``validation-table1.csv``,
-    ``validation-table1-fbslab.csv``, ``validation-table3.csv``, ``validation-fig4-y3.png``,
-    ``validation-error.png``.
+    ``validation-table1-fbslab.csv``, ``table3.csv``, ``table3-parameters.csv``,
+    ``table3-floor.csv``, ``table3-identifiability.csv``, ``table3.png``,
+    ``validation-fig4-y3.png``, ``validation-error.png``.
     """
     from .plot.frf import TRUTH, Curve, frf_figure
 
@@ -572,31 +934,34 @@ def validation(out: str | Path = DEFAULT_OUT, params: Mapping[str, Any] | None =
     freq = frequency_grid()
     labels = reducer.labels("A") + reducer.labels("B")
     rows, lines, frfs = [], {}, {}
-    for coupling in reducer.COUPLINGS:
-        full = reducer.full_model(p, coupling)
-        exact = full.frf(freq, outputs=labels, inputs=labels)
-        frfs[(coupling, "direct")] = exact
-        for method in ("receptance", "lm-fbs"):
-            t = time.perf_counter()
-            sub = substructure(p, coupling, freq, labels, labels, method)
-            dt = time.perf_counter() - t
-            frfs[(coupling, method)] = sub
-            line = relative_error(sub, exact, kind="line")
-            lines[(coupling, method)] = line
-            pw = relative_error(sub, exact, kind="pointwise")
-            fr = frac(sub, exact)
-            rows.append({"coupling": coupling, "method": method,
-                         "max_rel_error": float(line.max()),
-                         "median_rel_error": float(np.median(line)),
-                         "worst_line_hz": float(freq[int(np.argmax(line))]),
-                         "max_pointwise_rel_error": float(pw.max()),
-                         "min_frac": float(np.nanmin(fr)),
-                         "coupling_time_s": dt})
-        rows.append({"coupling": coupling, "method": "lm-fbs vs receptance",
-                     "max_rel_error": max_relative_error(frfs[(coupling, "lm-fbs")],
-                                                         frfs[(coupling, "receptance")]),
-                     "min_frac": float(np.nanmin(frac(frfs[(coupling, "lm-fbs")],
-                                                      frfs[(coupling, "receptance")])))})
+    with progress("validation: couplings", total=len(reducer.COUPLINGS)) as bar:
+        for coupling in reducer.COUPLINGS:
+            bar.update(0, note=coupling)
+            full = reducer.full_model(p, coupling)
+            exact = full.frf(freq, outputs=labels, inputs=labels)
+            frfs[(coupling, "direct")] = exact
+            for method in ("receptance", "lm-fbs"):
+                t = time.perf_counter()
+                sub = substructure(p, coupling, freq, labels, labels, method)
+                dt = time.perf_counter() - t
+                frfs[(coupling, method)] = sub
+                line = relative_error(sub, exact, kind="line")
+                lines[(coupling, method)] = line
+                pw = relative_error(sub, exact, kind="pointwise")
+                fr = frac(sub, exact)
+                rows.append({"coupling": coupling, "method": method,
+                             "max_rel_error": float(line.max()),
+                             "median_rel_error": float(np.median(line)),
+                             "worst_line_hz": float(freq[int(np.argmax(line))]),
+                             "max_pointwise_rel_error": float(pw.max()),
+                             "min_frac": float(np.nanmin(fr)),
+                             "coupling_time_s": dt})
+            rows.append({"coupling": coupling, "method": "lm-fbs vs receptance",
+                         "max_rel_error": max_relative_error(frfs[(coupling, "lm-fbs")],
+                                                             frfs[(coupling, "receptance")]),
+                         "min_frac": float(np.nanmin(frac(frfs[(coupling, "lm-fbs")],
+                                                          frfs[(coupling, "receptance")])))})
+            bar.update()
     errors = pd.DataFrame(rows)
     max_err = float(errors.loc[errors["method"].isin(["receptance", "lm-fbs"]),
                                "max_rel_error"].max())
@@ -605,11 +970,14 @@ def validation(out: str | Path = DEFAULT_OUT, params: Mapping[str, Any] | None =
     kramer = reducer.full_model(p, "kramer")
     direct_f = natural_frequencies(kramer, BAND).frequencies_hz
     sub_k = frfs[("kramer", "receptance")]
-    est = natural_frequencies(sub_k.select(None, ["A.x1", "B.x4"]), (5.0, FMAX - 10.0))
+    # Inputs that excite both copies of each double root (A's and B's mesh-free bearing modes
+    # coincide exactly: A.x2 and B.x4 at 650 Hz, A.x1 and B.x3 at 970 Hz): with one input per
+    # pair a repeated root is a rank-1 residue, one peak and one pole, and cannot be split.
+    est = natural_frequencies(sub_k.select(None, ["A.x1", "A.x2", "B.x3", "B.x4"]),
+                              (5.0, FMAX - 10.0))
     t1 = match_frequencies(direct_f, est, rtol=0.01, names=("direct", "substructured"))
     t1.insert(0, "method", est.method)
     t1.index = pd.RangeIndex(1, len(t1) + 1, name="mode")
-    t3 = table3(p)
 
     # Figures.
     cy = [Curve.from_frf(frfs[("kramer", "direct")], "B.y3", "B.y3",
@@ -627,9 +995,15 @@ def validation(out: str | Path = DEFAULT_OUT, params: Mapping[str, Any] | None =
                            f"(all 16x16 entries, all couplings); inset: first coupled mode "
                            f"{f1:.1f} Hz")
     fig_err = _error_figure(freq, lines)
-    figs, tabs = _write(out, {"validation-fig4-y3": fig4, "validation-error": fig_err},
+    rep = table3_report(p)
+    t3u = rep["table3"]
+    figs, tabs = _collect({"validation-fig4-y3": fig4, "validation-error": fig_err,
+                              "table3": _table3_figure(t3u)},
                         {"validation": errors, "validation-table1": table1(),
-                         "validation-table1-fbslab": t1, "validation-table3": t3})
+                         "validation-table1-fbslab": t1, "table3": t3u,
+                         "table3-parameters": rep["parameters"],
+                         "table3-floor": rep["floor"],
+                         "table3-identifiability": rep["identifiability"]})
     matched = t1["status"] == "matched"
     missed = t1.loc[t1["status"] == "missed", "direct_hz"].to_numpy()
     repeated = all(np.sum(np.isclose(direct_f, f, rtol=1e-6)) > 1 for f in missed)
@@ -646,23 +1020,70 @@ def validation(out: str | Path = DEFAULT_OUT, params: Mapping[str, Any] | None =
         "(validation-table1-fbslab.csv), natural frequencies estimated from the substructured "
         f"FRFs by {est.method} against the direct model's poles: {int(matched.sum())} of "
         f"{direct_f.size} matched within "
-        f"{float(np.abs(t1.loc[matched, 'difference_pct']).max()):.1e} %, missed "
-        f"{[round(float(f), 1) for f in missed]} Hz{why}.",
-        "Table 3 (validation-table3.csv, rank pairing): subsystem bearing modes 650/970 Hz "
-        "and the 33.6 kHz coupling-half mode match by calibration; differences of A "
-        f"{_range_pct(t3['A diff (%)'])}, of B {_range_pct(t3['B diff (%)'])}, of AB "
-        f"{_range_pct(t3['AB diff (%)'])}; first coupled mode {t3['fbslab AB'].iloc[1]:.1f} Hz "
-        f"against {t3['paper AB'].iloc[1]:.0f} Hz ({t3['AB diff (%)'].iloc[1]:+.0f} %). "
-        "Parameters (Table 2) lost: see README.",
+        f"{float(np.abs(t1.loc[matched, 'difference_pct']).max()):.1e} %, "
+        + (f"missed {[round(float(f), 1) for f in missed]} Hz{why}." if missed.size
+           else "none missed, repeated roots included."),
+        "Table 3 (table3.csv, modes paired by kind - bearing or mesh - and by order): the "
+        f"updated set (data/reducer_updated.toml) is within {_absmax(t3u['difference_pct']):.2f}"
+        " % of every nonzero mode; the parameter set of this run within "
+        f"{_absmax(t3u['original_difference_pct']):.1f} % (original_*), the best set within the "
+        f"physical bounds within {_absmax(t3u['physical_difference_pct']):.1f} % (physical_*; "
+        "bounds in table3-parameters.csv).",
+        "no parameter set within the physical bounds reaches Table 3 (table3-floor.csv, "
+        "Rayleigh's monotonicity): " + "; ".join(
+            f"{r.system}'s mode {r.rank} cannot fall below {r.floor_hz:.0f} Hz (paper "
+            f"{r.paper_hz:.0f} Hz, {r.floor_excess_pct:+.0f} %)"
+            for r in rep["floor"].itertuples() if r.floor_excess_pct > 5) + ". "
+        "The updated set reaches it with gear inertias "
+        f"{_ratio(rep, 'inertia.pinion'):.1f}x (pinion) and {_ratio(rep, 'inertia.wheel'):.1f}x "
+        "(wheel) the upper bound (solid steel discs 60 mm wide); see README.",
     ]
-    return _summary("validation", out, figs, tabs, t0, max_coupling_error=max_err,
+    return _summary("validation", figs, tabs, t0, max_coupling_error=max_err,
                     errors=_py(errors.to_dict(orient="records")),
                     table1_fbslab_method=est.method, notes=notes)
 
 
-def _range_pct(col: pd.Series) -> str:
-    v = col.dropna().to_numpy()
-    return f"{v.min():+.0f} to {v.max():+.0f} %"
+def _table3_figure(t3: pd.DataFrame):
+    """Table 3: each set's natural frequency against the paper's, per system (one panel each).
+
+    x: the paper's frequency (Hz, log axis); y: the difference to the paper (%), for the
+    updated set, this run's set and the best physical set; grey band: +-5 %."""
+    from matplotlib import rc_context
+    from matplotlib.figure import Figure
+
+    from .plot.frf import PALETTE, STYLE
+
+    sets = [("original_difference_pct", "this run's set (original)", PALETTE[1], "s"),
+            ("physical_difference_pct", "best set within the physical bounds", PALETTE[3], "^"),
+            ("difference_pct", "updated set (reducer_updated.toml)", PALETTE[0], "o")]
+    with rc_context(STYLE):
+        fig = Figure(figsize=(10.0, 4.2), layout="constrained")
+        axes = fig.subplots(1, 3, sharey=True)
+        for ax, key in zip(axes, ("A", "B", "AB")):
+            d = t3[(t3["system"] == key) & (t3["paper_hz"] > 0)]
+            ax.axhspan(-5, 5, color="0.85", zorder=0, label="±5 %")
+            ax.axhline(0, color="0.4", lw=0.8)
+            for col, label, color, marker in sets:
+                ax.plot(d["paper_hz"], d[col], ls="none", marker=marker, ms=5, color=color,
+                        label=label, mfc="none" if marker != "o" else color)
+            ax.set_xscale("log")
+            ax.set_xlabel("paper's natural frequency (Hz)")
+            ax.set_title({"A": "subsystem A", "B": "subsystem B",
+                          "AB": "rigidly coupled system AB"}[key])
+        axes[0].set_ylabel("difference to Table 3 (%)")
+        handles, labels = axes[0].get_legend_handles_labels()
+        fig.legend(handles, labels, loc="outside lower center", ncol=4, fontsize=8)
+        fig.suptitle("Table 3 of Bouslema et al. (2022): natural frequencies by model updating")
+    return fig
+
+
+def _absmax(col: pd.Series) -> float:
+    return float(np.nanmax(np.abs(col.to_numpy(dtype=float))))
+
+
+def _ratio(rep: Mapping[str, Any], name: str) -> float:
+    row = rep["parameters"].set_index("parameter").loc[name]
+    return float(row["updated"] / row["upper"])
 
 
 def _error_figure(freq: np.ndarray, lines: Mapping[tuple[str, str], np.ndarray]):
@@ -688,8 +1109,7 @@ def _error_figure(freq: np.ndarray, lines: Mapping[tuple[str, str], np.ndarray])
     return fig
 
 
-def coupling_stiffness(out: str | Path = DEFAULT_OUT, params: Mapping[str, Any] | None = None
-                       ) -> dict[str, Any]:
+def _compute_coupling_stiffness(params: Mapping[str, Any] | None = None) -> StudyResult:
     """Section 4.3, Figure 5: the Kramer joint's cases 1-3 and the rigid coupling.
 
     The torsional stiffnesses of the cases are ``[study].coupling_cases`` (1e4, 5e4, 5e5
@@ -714,7 +1134,7 @@ def coupling_stiffness(out: str | Path = DEFAULT_OUT, params: Mapping[str, Any] 
     configs += [_Config(f"case {j + 1}", f"case {j + 1}: k_theta = {k:.3g} N m/rad",
                         _kramer(p, k), "kramer") for j, k in enumerate(ks)]
     dofs = ["A.y2", "A.theta22"]
-    results = {c.key: c.frfs(freq, dofs, dofs) for c in configs}
+    results = _frfs_of(configs, freq, dofs, "coupling-stiffness")
     modes = coupled_modes(p)
     first = modes.loc[modes["coupled"]].head(3)
     rows = []
@@ -740,7 +1160,7 @@ def coupling_stiffness(out: str | Path = DEFAULT_OUT, params: Mapping[str, Any] 
                              "(b) torsional direction (coupling), A.theta22/A.theta22"],
                      suptitle="Effect of the coupling's torsional stiffness (Kramer joint)",
                      insets=[(0.85 * lo, 1.08 * f1)] * 2, note=_note_errors(errs))
-    figs, tabs = _write(out, {"coupling-stiffness-fig5": fig},
+    figs, tabs = _collect({"coupling-stiffness-fig5": fig},
                         {"coupling-stiffness": table, "coupling-stiffness-modes": modes,
                          "coupling-stiffness-errors": checks})
     firsts = {c.key: float(first[("rigid_hz" if c.key == "rigid" else f"{c.key}_hz")].iloc[0])
@@ -761,7 +1181,7 @@ def coupling_stiffness(out: str | Path = DEFAULT_OUT, params: Mapping[str, Any] 
         + "/".join(str(j + 1) for j in range(len(ks)))
         + "); the paper sees a 'connection shaft' mode near 5000 Hz.",
     ]
-    return _summary("coupling-stiffness", out, figs, tabs, t0, first_coupled_mode_hz=firsts,
+    return _summary("coupling-stiffness", figs, tabs, t0, first_coupled_mode_hz=firsts,
                     coupled_modes_hz=_py({c.key: first[("rigid_hz" if c.key == "rigid"
                                                         else f"{c.key}_hz")].to_numpy()
                                           for c in configs}),
@@ -785,7 +1205,7 @@ def _stage_study(key: str, values: Sequence[float], unit: str,
     rigid = _Config("rigid", f"rigid coupling, {v0:.3g} {unit}", p, "rigid")
     configs = [base, varA, varB, rigid]
     dofs = sorted({o for o, _, _ in panels} | {i for _, i, _ in panels})
-    results = {c.key: c.frfs(freq, dofs, dofs) for c in configs}
+    results = _frfs_of(configs, freq, dofs, key.replace("_", "-"))
     table = _changes(base, [(varA, lambda v: _stage(p, "A", key, v), v0, v1),
                             (varB, lambda v: _stage(p, "B", key, v), v0, v1)],
                      coupled=_kramer_coupled(p))
@@ -845,8 +1265,7 @@ def _stage_notes(table: pd.DataFrame, what: str) -> tuple[list[str], dict]:
     return notes, moved
 
 
-def shaft_stiffness(out: str | Path = DEFAULT_OUT, params: Mapping[str, Any] | None = None
-                    ) -> dict[str, Any]:
+def _compute_shaft_stiffness(params: Mapping[str, Any] | None = None) -> StudyResult:
     """Section 4.4, Figure 6: shaft torsional stiffness 1e5 and 2e5 N m/rad, A and B apart.
 
     Kramer joint (case 2, the default), shaft stiffness of both shafts of one subsystem
@@ -867,7 +1286,7 @@ def shaft_stiffness(out: str | Path = DEFAULT_OUT, params: Mapping[str, Any] | N
                                  [("shaft-stiffness-fig6", [0, 1])], p,
                                  "Effect of the shaft torsional stiffness (Kramer joint, k_theta = "
                                  f"{float(p['coupling']['kramer']['k_theta']):.3g} N m/rad)")
-    figs, tabs = _write(out, res["figures"], {"shaft-stiffness": table,
+    figs, tabs = _collect(res["figures"], {"shaft-stiffness": table,
                                               "shaft-stiffness-errors": res["checks"]})
     notes, moved = _stage_notes(table, "shaft torsional stiffness")
     half = table.loc[~table["in_band"], ["base_hz", "A_change_pct", "B_change_pct"]]
@@ -886,13 +1305,12 @@ def shaft_stiffness(out: str | Path = DEFAULT_OUT, params: Mapping[str, Any] | N
         + ", ".join(f"{f / 1e3:.1f} kHz: {a:+.1f} % / {b:+.1f} %" for f, a, b in
                     half.itertuples(index=False))
         + " for A / B) scale with the adjacent shaft stiffness.")
-    return _summary("shaft-stiffness", out, figs, tabs, t0, changes=_py(moved),
+    return _summary("shaft-stiffness", figs, tabs, t0, changes=_py(moved),
                     rms_db_change=_py(res["rms_db_change"]),
                     max_rel_error=_py(res["errs"]), notes=notes)
 
 
-def bearing_stiffness(out: str | Path = DEFAULT_OUT, params: Mapping[str, Any] | None = None
-                      ) -> dict[str, Any]:
+def _compute_bearing_stiffness(params: Mapping[str, Any] | None = None) -> StudyResult:
     """Section 4.5, Figures 7-8: bearing stiffness 1e8 and 1e9 N/m, A and B apart.
 
     Kramer joint (case 2). Figure 7: radial (``A.y2``) and rotational (``A.theta21``, the
@@ -913,7 +1331,7 @@ def bearing_stiffness(out: str | Path = DEFAULT_OUT, params: Mapping[str, Any] |
                                   ("bearing-stiffness-fig8", [2])], p,
                                  "Effect of the bearing stiffness (Kramer joint, k_theta = "
                                  f"{float(p['coupling']['kramer']['k_theta']):.3g} N m/rad)")
-    figs, tabs = _write(out, res["figures"], {"bearing-stiffness": table,
+    figs, tabs = _collect(res["figures"], {"bearing-stiffness": table,
                                               "bearing-stiffness-errors": res["checks"]})
     notes, moved = _stage_notes(table, "bearing stiffness")
     fa = moved["A"]["first_coupled_mode_change_pct"]
@@ -929,13 +1347,12 @@ def bearing_stiffness(out: str | Path = DEFAULT_OUT, params: Mapping[str, Any] |
         f"the first coupled mode moves by {fb:+.1f} % with B's bearings against {fa:+.1f} % "
         "with A's, because in this model it lives mostly in B (energy_in_A column) - unlike "
         "the paper, whose parameters are lost.")
-    return _summary("bearing-stiffness", out, figs, tabs, t0, changes=_py(moved),
+    return _summary("bearing-stiffness", figs, tabs, t0, changes=_py(moved),
                     rms_db_change=_py(res["rms_db_change"]),
                     max_rel_error=_py(res["errs"]), notes=notes)
 
 
-def translational_vs_torsional(out: str | Path = DEFAULT_OUT,
-                               params: Mapping[str, Any] | None = None) -> dict[str, Any]:
+def _compute_translational_vs_torsional(params: Mapping[str, Any] | None = None) -> StudyResult:
     """Section 4.6, Figures 9-11: the Nelson-Crandall joint, translational and torsional.
 
     Translational stiffness ``k_x = k_y`` in 4.62e4, 4.62e7, 4.62e9 N/m (the paper's 462e2,
@@ -974,7 +1391,7 @@ def translational_vs_torsional(out: str | Path = DEFAULT_OUT,
     tors = [_Config(f"ktheta={v:.3g}", f"k_theta = {v:.3g} N m/rad", _nelson(p, k_theta=v),
                     "nelson-crandall") for v in krs]
     dofs = ["A.y2", "A.theta22", "B.y3"]
-    results = {c.key: c.frfs(freq, dofs, dofs) for c in [rigid, *trans, *tors]}
+    results = _frfs_of([rigid, *trans, *tors], freq, dofs, "translational-vs-torsional")
 
     # Modes followed from the default joint to each stiffness of the sweeps.
     base = _Config("default", "default", _nelson(p, k_t=kt0, k_theta=kr0), "nelson-crandall")
@@ -1032,7 +1449,7 @@ def translational_vs_torsional(out: str | Path = DEFAULT_OUT,
                        suptitle=f"Translational stiffness, Nelson-Crandall joint "
                                 f"(k_theta = {kr0:.3g} N m/rad)", note=note)
     checks = _peak_check([rigid, *trans, *tors], results)
-    figs, tabs = _write(out, {"translational-vs-torsional-fig9": fig9,
+    figs, tabs = _collect({"translational-vs-torsional-fig9": fig9,
                               "translational-vs-torsional-fig10": fig10,
                               "translational-vs-torsional-fig11": fig11},
                         {"translational-vs-torsional": sens,
@@ -1060,30 +1477,82 @@ def translational_vs_torsional(out: str | Path = DEFAULT_OUT,
         "default joint; B.y3/A.y2 (across the joint) is the most sensitive to k_x, as the "
         "paper's Figure 11.",
     ]
-    return _summary("translational-vs-torsional", out, figs, tabs, t0,
+    return _summary("translational-vs-torsional", figs, tabs, t0,
                     first_coupled_mode_shift_pct=first_shift, max_shift_pct=max_shift,
                     sensitivity=_py(sens.to_dict(orient="records")),
                     max_rel_error=_py(errs), notes=notes)
 
 
-_RUNNERS: dict[str, Callable[..., dict[str, Any]]] = {
-    "validation": validation,
-    "coupling-stiffness": coupling_stiffness,
-    "shaft-stiffness": shaft_stiffness,
-    "bearing-stiffness": bearing_stiffness,
-    "translational-vs-torsional": translational_vs_torsional,
+_COMPUTE: dict[str, Callable[..., StudyResult]] = {
+    "validation": _compute_validation,
+    "coupling-stiffness": _compute_coupling_stiffness,
+    "shaft-stiffness": _compute_shaft_stiffness,
+    "bearing-stiffness": _compute_bearing_stiffness,
+    "translational-vs-torsional": _compute_translational_vs_torsional,
 }
+
+
+def compute(name: str, params: Mapping[str, Any] | None = None) -> StudyResult:
+    """Compute one of :data:`STUDIES` on ``params`` (default the embedded default); nothing
+    is written (:func:`render` writes). Raises :class:`ValidationError` on an unknown name."""
+    if name not in _COMPUTE:
+        raise ValidationError(f"study: unknown name {name!r} (one of {', '.join(STUDIES)})")
+    return _COMPUTE[name](params)
+
+
+def render(result: StudyResult, out: str | Path = DEFAULT_OUT) -> dict[str, Any]:
+    """Write a computed study's figures (PNG) and tables (CSV) into folder ``out``, all
+    together or none (:func:`fbslab._outputs.staged_outputs`); returns its JSON summary:
+    ``study``, ``out``, ``figures`` and ``tables`` (paths), ``time_s`` and the study's own."""
+    t0 = time.perf_counter()
+    figs, tabs = _write(out, result.figures, result.tables)
+    return {"study": result.name, "out": str(out), "figures": figs, "tables": tabs,
+            "time_s": round(result.time_s + time.perf_counter() - t0, 3), **result.summary}
 
 
 def run_study(name: str, out: str | Path = DEFAULT_OUT,
               params: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """Run one of :data:`STUDIES` into folder ``out``; returns its summary.
+    """Run one of :data:`STUDIES` into folder ``out`` (:func:`compute` then :func:`render`);
+    returns its summary.
 
     Raises
     ------
     ValidationError
         Unknown study name (named in the message).
     """
-    if name not in _RUNNERS:
-        raise ValidationError(f"study: unknown name {name!r} (one of {', '.join(STUDIES)})")
-    return _RUNNERS[name](out, params)
+    return render(compute(name, params), out)
+
+
+def validation(out: str | Path = DEFAULT_OUT, params: Mapping[str, Any] | None = None
+               ) -> dict[str, Any]:
+    """Section 4.1 and Tables 1 and 3 into ``out`` (see :func:`_compute_validation`)."""
+    return render(_compute_validation(params), out)
+
+
+def coupling_stiffness(out: str | Path = DEFAULT_OUT, params: Mapping[str, Any] | None = None
+                       ) -> dict[str, Any]:
+    """Section 4.3 into ``out`` (see :func:`_compute_coupling_stiffness`)."""
+    return render(_compute_coupling_stiffness(params), out)
+
+
+def shaft_stiffness(out: str | Path = DEFAULT_OUT, params: Mapping[str, Any] | None = None
+                    ) -> dict[str, Any]:
+    """Section 4.4 into ``out`` (see :func:`_compute_shaft_stiffness`)."""
+    return render(_compute_shaft_stiffness(params), out)
+
+
+def bearing_stiffness(out: str | Path = DEFAULT_OUT, params: Mapping[str, Any] | None = None
+                      ) -> dict[str, Any]:
+    """Section 4.5 into ``out`` (see :func:`_compute_bearing_stiffness`)."""
+    return render(_compute_bearing_stiffness(params), out)
+
+
+def translational_vs_torsional(out: str | Path = DEFAULT_OUT,
+                               params: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Section 4.6 into ``out`` (see :func:`_compute_translational_vs_torsional`)."""
+    return render(_compute_translational_vs_torsional(params), out)
+
+
+for _name, _fn in _COMPUTE.items():  # the public functions carry the full description
+    globals()[_name.replace("-", "_")].__doc__ = (
+        globals()[_name.replace("-", "_")].__doc__ + "\n\n" + (_fn.__doc__ or ""))

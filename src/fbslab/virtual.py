@@ -74,6 +74,11 @@ def frequency_grid(fmin: float, fmax: float, df: float) -> np.ndarray:
     ndarray, shape (n_freq,)
         ``fmin + df * k``. Choose ``fmin`` as a multiple of ``df`` (e.g. ``df`` itself) when the
         data are to be modally fitted: the LSCF estimator assumes lines ``k * df``.
+
+    Examples
+    --------
+    >>> frequency_grid(2.0, 10.0, 2.0)
+    array([ 2.,  4.,  6.,  8., 10.])
     """
     vals = []
     for name, v in (("fmin", fmin), ("fmax", fmax), ("df", df)):
@@ -270,6 +275,25 @@ def measure(
     -----
     The noise is circular complex Gaussian: ``n = sigma (g1 + i g2) / sqrt(2)``, g1, g2
     independent standard normal, so ``E|n|^2 = sigma^2``.
+
+    Examples
+    --------
+    One mass ``m = 1 kg`` on a spring ``k = 1e4 N/m`` to ground: without noise the measurement
+    is the exact receptance ``1 / (k - omega^2 m)``; with noise, one seed gives one data set.
+
+    >>> from fbslab.models import spring_network
+    >>> model = spring_network([1.0], [], ground=[(0, 1e4)])
+    >>> freq = frequency_grid(1.0, 10.0, 1.0)
+    >>> H = measure(model, freq)
+    >>> H.shape
+    (10, 1, 1)
+    >>> exact = 1 / (1e4 - (2 * np.pi * freq) ** 2 * 1.0)
+    >>> bool(np.allclose(H.data[:, 0, 0], exact, rtol=1e-12, atol=0))
+    True
+    >>> a = measure(model, freq, noise=RelativeRMSNoise(0.01), seed=1)
+    >>> b = measure(model, freq, noise=RelativeRMSNoise(0.01), seed=1)
+    >>> bool(np.array_equal(a.data, b.data)), bool(np.array_equal(a.data, H.data))
+    (True, False)
     """
     model = _check_model(model)
     f = _validate_freq(freq)

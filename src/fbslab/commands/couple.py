@@ -6,8 +6,12 @@ import argparse
 import math
 import sys
 import warnings
+from pathlib import Path
+
+import numpy as np
 
 from ..errors import ValidationError
+from ..progress import add_quiet_argument, progress
 from ._common import distinct_files, parse_labels, parse_pair
 
 NAME = "couple"
@@ -17,7 +21,10 @@ DESCRIPTION = (
     "compatibility u_A = u_B; --joint A=B:k=K[,c=C][,m=M] puts a flexible joint "
     "Z_J = k + i w c - w^2 m between A and B instead (SI units: N/m, N s/m, kg, or N m/rad, "
     "N m s/rad, kg m^2 for rotations). Labels must be unique across the files. OUT.h5 holds "
-    "every DOF of every subsystem (both sides of each interface), or the subset asked for."
+    "every DOF of every subsystem (both sides of each interface), or the subset asked for. "
+    "The result is streamed to OUT.h5 in chunks of lines (it never has to fit in memory); a "
+    "job whose inputs or working set will not fit is refused before computing, with the bytes "
+    "it needs (FBSLAB_MEMORY=8G sets the memory it may use)."
 )
 
 _JOINT_KEYS = ("k", "c", "m")
@@ -33,6 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--inputs", metavar="L1,L2,...", help="excitation DOFs to compute")
     parser.add_argument("-o", "--output", required=True, metavar="OUT.h5",
                         help="coupled FRF file (written atomically)")
+    add_quiet_argument(parser)
 
 
 def parse_joint(text: str):
@@ -69,8 +77,30 @@ def parse_joint(text: str):
     return Joint(a, b, **values)
 
 
+def _input_bytes(files: list[str]) -> int:
+    """Peak bytes of reading the ``.h5`` inputs, from the ``/H`` shapes in their headers: all of
+    them, plus the largest once more (the reader holds a file's array twice while it validates
+    it). 0 for another format or an unreadable file: the reader then names the defect."""
+    total = largest = 0
+    for p in files:
+        if not p.lower().endswith((".h5", ".hdf5")):
+            continue
+        try:
+            import h5py
+
+            with h5py.File(p, "r") as fh:
+                ds = fh.get("H")
+                if ds is not None and hasattr(ds, "shape"):
+                    size = int(np.prod(ds.shape)) * 16
+                    total, largest = total + size, max(largest, size)
+        except (OSError, ValueError, TypeError):
+            continue
+    return total + largest
+
+
 def run(args: argparse.Namespace) -> int:
-    from ..coupling import couple
+    from .._util import check_memory
+    from ..coupling import couple, couple_to_file
     from ..frf import FRF
 
     files = [str(p) for p in args.subsystems]
@@ -82,24 +112,41 @@ def run(args: argparse.Namespace) -> int:
                               "--joint A=B:k=K")
     outputs = parse_labels(args.outputs, "--outputs")
     inputs = parse_labels(args.inputs, "--inputs")
-    subsystems = [FRF.read(p) for p in files]  # FRFFileError names the file
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        coupled, info = couple(subsystems, interfaces + joints, outputs, inputs, names=files,
-                               return_info=True)
-    for w in caught:
-        print(f"warning: {w.message}", file=sys.stderr)
-    prov = coupled.provenance
-    freq_hz, cond = info.worst_line
-    prov.update({
+    # The inputs are read whole; refuse at once if they alone will not fit. The result is
+    # streamed to the file in chunks of lines (couple_to_file), never held whole.
+    check_memory(_input_bytes(files), f"reading {len(files)} subsystem files",
+                 "couple smaller files (fewer DOFs or lines)")
+    try:
+        subsystems = []
+        with progress("couple: reading", total=len(files)) as bar:
+            for p in files:
+                subsystems.append(FRF.read(p))  # FRFFileError names the file
+                bar.update(note=Path(p).name)
+    except MemoryError:
+        raise ValidationError(f"not enough memory to read the subsystem files {files}") from None
+    prov = {
         "command": "fbslab couple",
         "files": files,
         "rigid": [f"{a}={b}" for a, b in interfaces],
         "joints": [{"a": j.a, "b": j.b, "k": j.k, "c": j.c, "m": j.m} for j in joints],
-        "max_condition": cond if math.isfinite(cond) else None,
-        "worst_line_hz": freq_hz,
-    })
-    coupled.with_data(coupled.data, provenance=prov).write(args.output)
-    print(f"{args.output}: {len(coupled.outputs)} outputs x {len(coupled.inputs)} inputs, "
-          f"{coupled.freq.size} lines, max condition number {cond:.3g} at {freq_hz:g} Hz")
+    }
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        if Path(args.output).suffix.lower() in (".h5", ".hdf5", ".hdf"):
+            outs, ins, info = couple_to_file(args.output, subsystems, interfaces + joints,
+                                             outputs, inputs, names=files, provenance=prov)
+        else:  # a universal or CSV file: coupled in memory, then written by its writer
+            with progress("couple", total=2) as bar:
+                bar.update(0, note="coupling")
+                coupled, info = couple(subsystems, interfaces + joints, outputs, inputs,
+                                       names=files, return_info=True)
+                bar.update(note=f"writing {args.output}")
+                coupled.write(args.output)
+                bar.update()
+            outs, ins = coupled.outputs, coupled.inputs
+    for w in caught:
+        print(f"warning: {w.message}", file=sys.stderr)
+    freq_hz, cond = info.worst_line
+    print(f"{args.output}: {len(outs)} outputs x {len(ins)} inputs, "
+          f"{info.freq.size} lines, max condition number {cond:.3g} at {freq_hz:g} Hz")
     return 0

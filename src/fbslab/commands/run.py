@@ -9,7 +9,8 @@ HELP = "run the whole virtual test on the two-stage reducer and write a report"
 DESCRIPTION = (
     "Build the two-stage reducer (ground truth) and its subsystems, measure them virtually with "
     "noise, fit modes, couple them, identify the joint and compare every prediction with the "
-    "truth. Writes DIR/report.md with figures, DIR/*.h5 and DIR/summary.json."
+    "truth. Writes DIR/report.md with figures, DIR/*.h5 and DIR/summary.json: all of them "
+    "together, or nothing (the folder is left as it was) when anything fails."
 )
 
 
@@ -18,7 +19,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="TOML file overriding any default (parameters, noise, grid, seeds)")
     parser.add_argument("--out", metavar="DIR", default="fbslab-out",
                         help="output folder (default: ./fbslab-out)")
-    parser.add_argument("--quiet", action="store_true", help="no progress display")
+    from ..progress import add_quiet_argument
+
+    add_quiet_argument(parser)
 
 
 def run(args: argparse.Namespace) -> int:

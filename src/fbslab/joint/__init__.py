@@ -13,9 +13,12 @@ Modules, one job each:
 * :mod:`.fit` -- joint models (kc, kcm, hysteretic) and the robust weighted fit of ``Z_J``;
 * :mod:`.forward` -- maximum-likelihood model updating with errors in all FRFs (profile and
   parametric-bootstrap standard errors);
+* :mod:`.diagnostics` -- per-pair identifiability (profile likelihood, rigid and released
+  limits), model adequacy (chi-square, score test of an inertance): typed verdicts;
 * :mod:`.estimate` -- :func:`identify_joint` and :class:`JointEstimate`.
 """
 
+from .diagnostics import Adequacy, PairVerdict
 from .estimate import ALL_METHODS, JointEstimate, identify_joint, information_band
 from .fit import MODELS, DirectFit, ParamSpec, fit_direct
 from .forward import ForwardResult, couple_interface, forward_fit
@@ -40,4 +43,6 @@ __all__ = [
     "JointData",
     "noise_variance",
     "information_band",
+    "PairVerdict",
+    "Adequacy",
 ]

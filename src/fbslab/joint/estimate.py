@@ -10,7 +10,12 @@ Pipeline
    and c (below);
 4. the robust weighted fit of the joint model to ``Z_J(omega)`` (:func:`~fbslab.joint.fit.fit_direct`);
 5. ``method="forward"`` (default): maximum-likelihood model updating from all FRFs with errors
-   in the subsystem FRFs too (:mod:`fbslab.joint.forward`), started from step 4.
+   in the subsystem FRFs too (:mod:`fbslab.joint.forward`), started from step 4;
+6. forward method: the diagnostics of :mod:`fbslab.joint.diagnostics`: the profile likelihood
+   of each pair's k (its standard error replaces the first-order one; rigid and released
+   limits: ``identifiable``/``reason`` per pair, and a warning naming a pair the data do not
+   support), the chi-square of the residual and the score test of an inertance
+   (``model="auto"`` refits kcm when it is significant).
 
 Default band
 ------------
@@ -32,7 +37,7 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -40,6 +45,16 @@ import numpy as np
 from .._json import jsonable as _jsonable
 from ..errors import FitError, IllConditionedWarning, ValidationError
 from ..frf import FRF
+from .diagnostics import (
+    INERTANCE_ALPHA,
+    Adequacy,
+    PairVerdict,
+    chi_square,
+    inertance_score_test,
+    noise_source,
+    profile_stiffness,
+    verdicts,
+)
 from .fit import HUBER_T, MODELS, ParamSpec, fit_direct, quantities
 from .forward import forward_fit
 from .methods import METHODS, DirectEstimate, direct
@@ -65,7 +80,8 @@ class JointEstimate:
         Full joint matrix (``values["k"]`` is (n, n)) instead of one value per pair.
     values, std : dict of str to ndarray
         ``"k"`` (N/m or N m/rad), ``"c"`` (N s/m or N m s/rad), ``"m"`` (kg or kg m^2) or
-        ``"eta"`` (-): shape (n,) per pair, or (n, n).
+        ``"eta"`` (-): shape (n,) per pair, or (n, n). Forward method: ``std["k"]`` from the
+        profile likelihood, the others first order (``info["first_order_std"]``).
     freq : ndarray, shape (n_freq,)
         Lines of the band used, Hz.
     Z, Z_var : ndarray, shape (n_freq, n, n)
@@ -80,6 +96,10 @@ class JointEstimate:
         The direct fit (the start of the forward fit).
     info : dict
         Everything else (noise sources, residual variance, convergence, warnings, bootstrap).
+    verdicts : list of PairVerdict
+        Per pair: identifiable, reason, profile and limit statistics, inertance test.
+    adequacy : Adequacy or None
+        Chi-square and inertance tests of the forward fit, the model used.
     """
 
     pairs: list[tuple[str, str]]
@@ -98,6 +118,24 @@ class JointEstimate:
     direct_values: dict[str, np.ndarray]
     direct_std: dict[str, np.ndarray]
     info: dict[str, Any] = field(default_factory=dict)
+    verdicts: list[PairVerdict] = field(default_factory=list)
+    adequacy: Adequacy | None = None
+
+    @property
+    def identifiable(self) -> np.ndarray:
+        """Per pair: True when the data support the stiffness estimate (bool, shape (n,)).
+
+        See :mod:`fbslab.joint.diagnostics`; all True when no verdict was made."""
+        if not self.verdicts:
+            return np.ones(len(self.pairs), bool)
+        return np.array([v.identifiable for v in self.verdicts])
+
+    @property
+    def reasons(self) -> list[str | None]:
+        """Per pair: why its stiffness is not identifiable (None when it is)."""
+        if not self.verdicts:
+            return [None] * len(self.pairs)
+        return [v.reason for v in self.verdicts]
 
     # ------------------------------------------------------------------ accessors
     @property
@@ -157,9 +195,13 @@ class JointEstimate:
             for q in names:
                 row[q] = float(diag(self.values[q])[k])
                 row[f"{q}_std"] = float(diag(self.std[q])[k])
+            row["identifiable"] = bool(self.identifiable[k])
+            row["reason"] = self.reasons[k]
             for q in names:
                 row[f"{q}_direct"] = float(diag(self.direct_values[q])[k])
                 row[f"{q}_direct_std"] = float(diag(self.direct_std[q])[k])
+            if self.verdicts:
+                row["diagnostics"] = self.verdicts[k].to_dict()
             pairs.append(row)
         out: dict[str, Any] = {
             "pairs": pairs,
@@ -176,6 +218,8 @@ class JointEstimate:
             for q in names:
                 out[q.upper() if q != "eta" else "eta"] = self.values[q].tolist()
                 out[(q.upper() if q != "eta" else "eta") + "_std"] = self.std[q].tolist()
+        if self.adequacy is not None:
+            out["adequacy"] = self.adequacy.to_dict()
         good = np.isfinite(self.cond)
         out["condition"] = {
             "measure": self.info.get("direct", {}).get("kappa"),
@@ -325,6 +369,171 @@ def _scan_starts(data: JointData, spec: ParamSpec, u0: np.ndarray, dfit) -> list
 
 
 # ====================================================================== main entry
+def _identify(
+    coupled: FRF,
+    subsystems: Sequence[FRF],
+    pairs: Sequence[tuple[str, str]],
+    method: str = "forward",
+    band: tuple[float, float] | None = None,
+    model: str = "kc",
+    *,
+    full: bool = False,
+    noise: Any = None,
+    start: str = "in-situ",
+    internal: Sequence[str] | None = None,
+    use_interface: bool = True,
+    eiv: bool = True,
+    errors: str = "profile",
+    bootstrap: int = 0,
+    seed: int = 0,
+    huber: float = HUBER_T,
+    cond_threshold: float = 1e10,
+    names: Sequence[str] | None = None,
+    requested: str = "kc",
+) -> JointEstimate:
+    """One identification with a fixed joint model (see :func:`identify_joint`)."""
+    data = prepare(coupled, subsystems, pairs, band, noise, names)
+    dmethod = method if method in METHODS else start
+    kw = {"internal": internal, "use_interface": use_interface,
+          "cond_threshold": cond_threshold}
+    spec = ParamSpec(data.n, model, full)
+    caught: list[warnings.WarningMessage] = []
+    verd: list[PairVerdict] = []
+    adequacy: Adequacy | None = None
+    with warnings.catch_warnings(record=True) as rec:
+        warnings.simplefilter("always", IllConditionedWarning)
+        band_source = "given"
+        if band is None:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                de_all = direct(data, dmethod, **kw)
+                pre = fit_direct(data.omega, de_all.Z, de_all.var, model, full, huber)
+            if pre.info["unreliable"] or _needs_scan(spec, pre):
+                band_source = "all lines (the direct estimate is unreliable)"
+            else:
+                mask = information_band(data.omega, de_all, pre.values, model, full, spec.size)
+                band_source = "information (99 %)"
+                if not np.all(mask):
+                    data = data.with_band(mask)
+        de = direct(data, dmethod, **kw)
+        if de.freq.size < 2 * spec.size + 1:
+            raise FitError(f"{de.freq.size} line(s) in the band for {spec.size} parameter(s)")
+        dfit = fit_direct(data.omega, de.Z, de.var, model, full, huber)
+        names_u = ", ".join(f"{data.pairs[i][0]}={data.pairs[i][1]}" if i == j else
+                            f"({data.pairs[i][0]}={data.pairs[i][1]}, "
+                            f"{data.pairs[j][0]}={data.pairs[j][1]})"
+                            for i, j in dfit.info["unreliable"])
+        if dfit.info["unreliable"] and method != "forward":
+            # (for the forward method the direct fit is only its start, and the forward
+            # verdicts below name the pairs whose stiffness the data do not support)
+            warnings.warn(
+                f"{dmethod}: no line determines Z_J of {names_u} to better than "
+                f"{100 * dfit.info['max_rel_sd']:.0f} %: the joint is not identifiable line by "
+                "line from these data (a joint much stiffer than the interface, or FRFs "
+                "dominated by noise); its direct standard errors are set to inf",
+                IllConditionedWarning, stacklevel=3)
+        info: dict[str, Any] = {"noise": data.noise, "band_source": band_source,
+                                "direct": de.info,
+                                "direct_residual_variance": dfit.residual_variance.tolist(),
+                                "direct_unreliable": names_u or None}
+        if "rank" in de.info:
+            info["rank"] = de.info["rank"]
+        values, std = dfit.values, dfit.std
+        if method == "forward":
+            u0 = spec.encode(values, _floors(dfit, de, model, full, data.omega))
+            starts = _scan_starts(data, spec, u0, dfit) if _needs_scan(spec, dfit) else None
+            fr = forward_fit(data, spec, u0, eiv=eiv, bootstrap=bootstrap, seed=seed,
+                             starts=starts)
+            prof = profile_stiffness(data, spec, fr, eiv)
+            if prof["better"] is not None:
+                # a constrained fit beat the optimum: it was a local one; refit from there
+                fr = forward_fit(data, spec, prof["better"], eiv=eiv, bootstrap=bootstrap,
+                                 seed=seed)
+                prof = profile_stiffness(data, spec, fr, eiv)
+                info["refit_from_profile"] = True
+            score = inertance_score_test(data, spec, fr, eiv)
+            src = noise_source(data.noise)
+            verd = verdicts(data, spec, fr, prof, score, requested, noise_free=src == "none")
+            values = fr.values
+            std = {q: np.array(v, float, copy=True) for q, v in fr.std.items()}
+            for v, i in zip(verd, prof["pairs"]):
+                idx = (i, i) if full else (i,)
+                std["k"][idx] = v.k_rel_std * values["k"][idx]
+            p_chi, adequate = chi_square(fr, src)
+            adequacy = Adequacy(
+                residual_variance=fr.residual_variance, dof=float(fr.info["dof"]),
+                chi2_p=p_chi, noise_source=src, adequate=adequate,
+                inertance_score=None if score is None else float(score[0]),
+                inertance_p=None if score is None else float(score[1]),
+                model_requested=requested, model_used=model,
+                note="" if src not in ("estimated", "none") else
+                ("noise-free data: no chi-square test" if src == "none" else
+                 "noise estimated from the data: the chi-square test is indicative only"))
+            if not adequate:
+                warnings.warn(
+                    f"forward fit: the residual is {fr.residual_variance:.3g} times the noise "
+                    f"variance (chi-square p = {p_chi:.2g}): the {model} joint model (or the "
+                    "noise model) does not explain the data; the standard errors are scaled "
+                    "up accordingly", IllConditionedWarning, stacklevel=3)
+            for v in verd:
+                if not v.identifiable:
+                    warnings.warn(f"joint {v.a}={v.b}: not identifiable: {v.reason}",
+                                  IllConditionedWarning, stacklevel=3)
+            info.update({"residual_variance": fr.residual_variance, "converged": fr.converged,
+                         "iterations": fr.iterations, "eiv": eiv, "forward": fr.info,
+                         "cov_u": fr.cov_u.tolist(), "parameters": spec.labels(data.pairs),
+                         "u": fr.u.tolist(), "Y_fit": fr.Y_fit,
+                         "subsystem_snr": fr.info["subsystem_snr"],
+                         "first_order_std": fr.std,
+                         "profile_deviance": prof["D"].tolist()})
+            info["bootstrap"] = fr.bootstrap
+            info["errors"] = errors
+            if errors == "bootstrap" and fr.bootstrap is not None:
+                std = fr.bootstrap["std"]
+        else:
+            info["errors"] = "direct fit (weighted residuals)"
+            info["residual_variance"] = float(np.nanmean(dfit.residual_variance))
+            verd = _direct_verdicts(data, dfit, full)
+        caught = list(rec)
+    msgs = []
+    for w in caught:
+        msgs.append(str(w.message))
+        warnings.warn(w.message, stacklevel=3)
+    info["warnings"] = msgs
+    freq = data.freq
+    return JointEstimate(
+        pairs=list(data.pairs), method=method, model=model, full=full, values=values, std=std,
+        freq=freq, Z=de.Z, Z_var=de.var, weights=dfit.weights, cond=de.cond,
+        band=(float(freq[0]), float(freq[-1])), direct_method=dmethod,
+        direct_values=dfit.values, direct_std=dfit.std, info=info, verdicts=verd,
+        adequacy=adequacy)
+
+
+def _direct_verdicts(data: JointData, dfit, full: bool) -> list[PairVerdict]:
+    """Verdicts of a direct method: a pair is identifiable when some lines determine its
+    ``Z_J`` (:func:`~fbslab.joint.fit.fit_direct`) and k to ``MAX_REL_STD``."""
+    from .diagnostics import MAX_REL_STD
+
+    bad = {i for i, j in dfit.info["unreliable"] if i == j}
+    out = []
+    for i, (a, b) in enumerate(data.pairs):
+        idx = (i, i) if full else (i,)
+        k, sk = float(dfit.values["k"][idx]), float(dfit.std["k"][idx])
+        rel = sk / abs(k) if k != 0 else np.inf
+        reason = None
+        if i in bad:
+            reason = ("no line determines Z_J to the direct fit's precision: the coupled FRFs "
+                      "hardly depend on this joint (much stiffer or softer than the structure "
+                      "around it), or the FRFs are dominated by noise")
+        elif k <= 0:
+            reason = f"the direct estimate of k is {k:.3g} <= 0"
+        elif not rel <= MAX_REL_STD:
+            reason = f"k is determined to {100 * rel:.0f} % only"
+        out.append(PairVerdict(a, b, reason is None, reason, rel, rel, 1.0,
+                               (k - 2 * sk, k + 2 * sk), float("nan"), float("nan")))
+    return out
+
+
 def identify_joint(
     coupled: FRF,
     subsystems: Sequence[FRF],
@@ -366,8 +575,10 @@ def identify_joint(
         (:mod:`fbslab.joint.methods`) followed by the robust weighted fit.
     band : (fmin, fmax), optional
         Hz. Default: the information band (module docstring).
-    model : {"kc", "kcm", "hysteretic"}
-        ``k + i w c``, ``k + i w c - w^2 m`` or ``k (1 + i eta)``.
+    model : {"kc", "kcm", "hysteretic", "auto"}
+        ``k + i w c``, ``k + i w c - w^2 m`` or ``k (1 + i eta)``; ``"auto"`` (forward method):
+        kc, refitted as kcm when the score test finds a significant inertance
+        (:mod:`fbslab.joint.diagnostics`; ``adequacy.model_used`` says which).
     full : bool
         Identify full symmetric joint matrices (K, C, ...) instead of one value per pair.
     noise : None, float or "estimate"
@@ -396,6 +607,10 @@ def identify_joint(
     Returns
     -------
     JointEstimate
+        With the forward method, ``k_std`` is the profile-likelihood standard error, and
+        ``verdicts`` (per pair: ``identifiable``, ``reason``, ...) and ``adequacy`` (chi-square,
+        inertance test) hold the diagnostics of :mod:`fbslab.joint.diagnostics`; a pair whose
+        stiffness the data do not support raises an :class:`IllConditionedWarning` naming it.
 
     Raises
     ------
@@ -413,8 +628,12 @@ def identify_joint(
     if start not in METHODS:
         raise ValidationError(f"start: unknown direct method {start!r}; expected one of "
                               f"{', '.join(METHODS)}")
-    if model not in MODELS:
-        raise ValidationError(f"model: unknown {model!r}; expected one of {', '.join(MODELS)}")
+    if model not in MODELS + ("auto",):
+        raise ValidationError(f"model: unknown {model!r}; expected one of "
+                              f"{', '.join(MODELS + ('auto',))}")
+    if model == "auto" and method != "forward":
+        raise ValidationError("model='auto' needs method='forward' (it tests the kc fit for "
+                              "an inertance)")
     if errors not in ERRORS:
         raise ValidationError(f"errors: unknown {errors!r}; expected one of {', '.join(ERRORS)}")
     if isinstance(bootstrap, bool) or not isinstance(bootstrap, int | np.integer) or bootstrap < 0:
@@ -423,76 +642,28 @@ def identify_joint(
         if method != "forward":
             raise ValidationError("errors='bootstrap' needs method='forward'")
         bootstrap = bootstrap or 40
-    data = prepare(coupled, subsystems, pairs, band, noise, names)
-    dmethod = method if method in METHODS else start
-    kw = {"internal": internal, "use_interface": use_interface,
-          "cond_threshold": cond_threshold}
-    spec = ParamSpec(data.n, model, full)
-    caught: list[warnings.WarningMessage] = []
+    kw: dict[str, Any] = {
+        "method": method, "band": band, "full": full, "noise": noise, "start": start,
+        "internal": internal, "use_interface": use_interface, "eiv": eiv, "errors": errors,
+        "bootstrap": bootstrap, "seed": seed, "huber": huber,
+        "cond_threshold": cond_threshold, "names": names}
+    if model != "auto":
+        return _identify(coupled, subsystems, pairs, model=model, requested=model, **kw)
     with warnings.catch_warnings(record=True) as rec:
-        warnings.simplefilter("always", IllConditionedWarning)
-        band_source = "given"
-        if band is None:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                de_all = direct(data, dmethod, **kw)
-                pre = fit_direct(data.omega, de_all.Z, de_all.var, model, full, huber)
-            if pre.info["unreliable"] or _needs_scan(spec, pre):
-                band_source = "all lines (the direct estimate is unreliable)"
-            else:
-                mask = information_band(data.omega, de_all, pre.values, model, full, spec.size)
-                band_source = "information (99 %)"
-                if not np.all(mask):
-                    data = data.with_band(mask)
-        de = direct(data, dmethod, **kw)
-        if de.freq.size < 2 * spec.size + 1:
-            raise FitError(f"{de.freq.size} line(s) in the band for {spec.size} parameter(s)")
-        dfit = fit_direct(data.omega, de.Z, de.var, model, full, huber)
-        if dfit.info["unreliable"]:
-            names_u = ", ".join(f"{data.pairs[i][0]}={data.pairs[i][1]}" if i == j else
-                                f"({data.pairs[i][0]}={data.pairs[i][1]}, "
-                                f"{data.pairs[j][0]}={data.pairs[j][1]})"
-                                for i, j in dfit.info["unreliable"])
-            warnings.warn(
-                f"{dmethod}: no line determines Z_J of {names_u} to better than "
-                f"{100 * dfit.info['max_rel_sd']:.0f} %: the joint is not identifiable line by "
-                "line from these data (a joint much stiffer than the interface, or FRFs "
-                "dominated by noise); its direct standard errors are set to inf",
-                IllConditionedWarning, stacklevel=2)
-        info: dict[str, Any] = {"noise": data.noise, "band_source": band_source,
-                                "direct": de.info,
-                                "direct_residual_variance": dfit.residual_variance.tolist()}
-        if "rank" in de.info:
-            info["rank"] = de.info["rank"]
-        values, std = dfit.values, dfit.std
-        if method == "forward":
-            u0 = spec.encode(values, _floors(dfit, de, model, full, data.omega))
-            starts = _scan_starts(data, spec, u0, dfit) if _needs_scan(spec, dfit) else None
-            fr = forward_fit(data, spec, u0, eiv=eiv, bootstrap=bootstrap, seed=seed,
-                             starts=starts)
-            values = fr.values
-            std = fr.std
-            info.update({"residual_variance": fr.residual_variance, "converged": fr.converged,
-                         "iterations": fr.iterations, "eiv": eiv, "forward": fr.info,
-                         "cov_u": fr.cov_u.tolist(), "parameters": spec.labels(data.pairs),
-                         "u": fr.u.tolist(), "Y_fit": fr.Y_fit,
-                         "subsystem_snr": fr.info["subsystem_snr"]})
-            info["bootstrap"] = fr.bootstrap
-            info["errors"] = errors
-            if errors == "bootstrap" and fr.bootstrap is not None:
-                std = fr.bootstrap["std"]
-        else:
-            info["errors"] = "direct fit (weighted residuals)"
-            info["residual_variance"] = float(np.nanmean(dfit.residual_variance))
-        caught = list(rec)
-    msgs = []
-    for w in caught:
-        msgs.append(str(w.message))
-        warnings.warn(w.message, stacklevel=2)
-    info["warnings"] = msgs
-    freq = data.freq
-    return JointEstimate(
-        pairs=list(data.pairs), method=method, model=model, full=full, values=values, std=std,
-        freq=freq, Z=de.Z, Z_var=de.var, weights=dfit.weights, cond=de.cond,
-        band=(float(freq[0]), float(freq[-1])), direct_method=dmethod,
-        direct_values=dfit.values, direct_std=dfit.std, info=info)
+        warnings.simplefilter("always")
+        est = _identify(coupled, subsystems, pairs, model="kc", requested="auto", **kw)
+    ad = est.adequacy
+    p_all = [ad.inertance_p] if ad is not None and ad.inertance_p is not None else []
+    p_all += [v.inertance_p for v in est.verdicts if v.inertance_p is not None]
+    if not p_all or not min(p_all) < INERTANCE_ALPHA:
+        for w in rec:
+            warnings.warn(w.message, stacklevel=2)
+        return est
+    kcm = _identify(coupled, subsystems, pairs, model="kcm", requested="auto", **kw)
+    if kcm.adequacy is not None:
+        kcm.adequacy = replace(
+            kcm.adequacy, inertance_score=ad.inertance_score, inertance_p=ad.inertance_p,
+            note=(kcm.adequacy.note + "; " if kcm.adequacy.note else "") +
+            f"kcm chosen: the score test of an inertance on the kc fit gives p = "
+            f"{min(p_all):.2g} < {INERTANCE_ALPHA:g}")
+    return kcm

@@ -22,7 +22,7 @@ small.
 Here the true uncoupled receptances ``Y~`` on each line are nuisance parameters and ``theta``
 and ``Y~`` are estimated together by maximum likelihood for independent circular Gaussian
 noise of known variances (functional errors-in-variables model, "total least squares";
-Fuller, *Measurement Error Models*, 1987, ch. 3):
+Fuller, *Measurement Error Models*, 1987, ch. 3)::
 
     min  sum_lines  sum |y_C - Y_C(Y~, theta)|^2 / v_C + sum |y_sub - Y~|^2 / v_sub        (2)
 
@@ -40,9 +40,11 @@ dZ (I + Y_S Z)^-1 B Y``).
 
 Standard errors
 ---------------
-* profile (default): ``Cov(u) = S^-1 s^2`` from (3) at the optimum, ``s^2`` the residual
-  variance per complex degree of freedom (1 when the noise variances are right). This is the
-  first-order covariance including the subsystem noise.
+* first order (default): ``Cov(u) = S^-1 s^2 / 2`` from (3) at the optimum, ``s^2`` the
+  residual variance per complex degree of freedom (1 when the noise variances are right; the
+  factor 1/2 is the variance of the real and of the imaginary part of a whitened residual).
+  This is the first-order covariance including the subsystem noise; :func:`profile_fits`
+  checks it against the profile likelihood (:mod:`fbslab.joint.diagnostics`).
 * parametric bootstrap (``bootstrap=N``): ``N`` replicate data sets drawn from the fitted
   model (``Y~``, ``theta``) plus noise of the same variances, each refitted from the estimate;
   standard errors from their spread, also their bias. Replicates are solved batched (a group
@@ -65,12 +67,24 @@ from ..models.lumped import chunk_lines
 from .fit import ParamSpec
 from .problem import JointData
 
-__all__ = ["ForwardResult", "forward_fit", "couple_interface"]
+__all__ = ["ForwardResult", "forward_fit", "couple_interface", "profile_fits"]
 
 #: Largest step of a log-parameter per outer iteration (a factor e^2 ~ 7.4).
 MAX_LOG_STEP = 2.0
 #: Effective subsystem signal-to-noise ratio below which the first-order analysis is flagged.
 SNR_WARN = 3.0
+#: Convergence tolerance of the nuisance solve of the fit (cost units).
+INNER_ATOL = 1e-6
+#: The same for the constrained fits of the profile likelihood: their statistic
+#: ``2 (cost - cost_hat)`` is wanted to ~0.1, so 1e-4 per line suffices for a few hundred lines.
+PROFILE_INNER_ATOL = 1e-4
+#: The same for ranking the starting points of a multi-start (their costs differ by orders
+#: of magnitude).
+SCAN_INNER_ATOL = 1e-2
+#: Restarts of the fit while its Gauss-Newton model predicts a cost decrease above
+#: ``RESTART_DECREASE`` residual variances (a likelihood-ratio change of 2 x that).
+MAX_RESTARTS = 4
+RESTART_DECREASE = 0.05
 #: Memory budget of one batched group of problems (bytes).
 GROUP_BYTES = 96 * 2**20
 
@@ -157,6 +171,9 @@ class _Problem:
         self.dsub = (self.ss**2) @ self.Map      # (L, E) diagonal of J_sub^H J_sub
         self.E = self.R.size
         self.Bm = np.concatenate([np.eye(self.n), -np.eye(self.n)], axis=1)
+        #: Convergence tolerance of the per-line nuisance solve (cost units, i.e. noise
+        #: variances): a line stops when its cost decreases by less.
+        self.inner_atol = INNER_ATOL
 
     # ------------------------------------------------------------------ structure
     def x0(self) -> np.ndarray:
@@ -235,7 +252,7 @@ class _Problem:
 
     # ------------------------------------------------------------------ inner solve
     def inner(self, x: np.ndarray, Z: np.ndarray, base: np.ndarray | None = None,
-              iters: int = 100, atol: float = 1e-6) -> np.ndarray:
+              iters: int = 100, atol: float | None = None) -> np.ndarray:
         """Per-line Levenberg-Marquardt on the nuisance for fixed ``Z`` (per line).
 
         Nielsen's damping update (Madsen, Nielsen & Tingleff 2004, *Methods for non-linear
@@ -249,6 +266,7 @@ class _Problem:
         """
         if not self.eiv:
             return x
+        atol = self.inner_atol if atol is None else atol
         x = x.copy()
         L, E = x.shape[0], self.E
         base = np.arange(L) if base is None else np.asarray(base)
@@ -333,13 +351,15 @@ class _Problem:
         return float(n_res - n_unk)
 
     # ------------------------------------------------------------------ outer solve
-    def solve(self, u0: np.ndarray, x0: np.ndarray, iters: int = 60, rtol: float = 1e-10
+    def solve(self, u0: np.ndarray, x0: np.ndarray, iters: int = 60, rtol: float = 1e-10,
+              fixed: np.ndarray | None = None
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
         """Variable-projection LM for every group; returns u, x, S, cost, converged, iters.
 
         Each trial ``u`` re-solves the nuisance (warm start); the damping follows Nielsen's
         rule on the reduced model ``cost + 2 g^T du + du^T S du``; log-parameter steps are
-        capped at ``MAX_LOG_STEP``."""
+        capped at ``MAX_LOG_STEP``. ``fixed`` (G, P) bool holds parameters of each group at
+        their start (the constrained fits of a profile likelihood)."""
         G, P = self.G, self.spec.size
         u = np.array(u0, float).reshape(G, P)
         x = self.inner(x0, self.impedance(u)[0])
@@ -348,9 +368,16 @@ class _Problem:
         done = np.zeros(G, bool)
         atol = 1e-8 * self.f * (self.m * self.m + self.mr.size)
         S, g, cost, lin = self.schur(x, u)
+        if fixed is not None:
+            S, g = _hold(S, g, fixed)
         it = 0
         for it in range(1, iters + 1):  # noqa: B007 - the count is returned
-            diag = np.maximum(np.einsum("gii->gi", S), 1e-300)
+            # Marquardt scaling, floored at 1e-10 of the largest diagonal entry: a parameter
+            # the data do not determine (zero curvature, e.g. the damper of a near-rigid
+            # joint) would otherwise get an undamped, huge step, and the step cap would
+            # shrink the whole step to nothing (a false convergence).
+            diag = np.einsum("gii->gi", S)
+            diag = np.maximum(diag, 1e-10 * np.max(diag, axis=1, keepdims=True) + 1e-300)
             Sd = S + (lam[:, None] * diag)[:, :, None] * np.eye(P)
             try:
                 du = -np.linalg.solve(Sd, g[..., None])[..., 0]
@@ -390,9 +417,22 @@ class _Problem:
             if np.all(done):
                 break
             S, g, cost, lin = self.schur(x, u)
+            if fixed is not None:
+                S, g = _hold(S, g, fixed)
         S, g, cost, lin = self.schur(x, u)
         converged = done & (lam <= 1e12)
         return u, x, S, cost, converged, it
+
+
+def _hold(S: np.ndarray, g: np.ndarray, fixed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Newton matrix and gradient with the ``fixed`` (G, P) parameters held: their rows
+    and columns of ``S`` replaced by the identity, their gradient by 0 (so their step is 0)."""
+    S, g = S.copy(), np.where(fixed, 0.0, g)
+    keep = ~fixed
+    S *= keep[:, :, None] & keep[:, None, :]
+    P = S.shape[-1]
+    S[:, np.arange(P), np.arange(P)] += fixed
+    return S, g
 
 
 # ====================================================================== public entry
@@ -450,20 +490,39 @@ def forward_fit(
         # multi-start: the reduced cost (nuisance solved) of each candidate; keep the best
         cands = [np.asarray(u0, float)] + [np.asarray(c, float) for c in starts]
         costs = []
-        for c in cands:
-            xc = prob.inner(x0, prob.impedance(c[None])[0])
+        for c in cands:  # ranking only: a loose nuisance solve (SCAN_INNER_ATOL) suffices
+            xc = prob.inner(x0, prob.impedance(c[None])[0], iters=8, atol=SCAN_INNER_ATOL)
             costs.append(float(prob.cost(xc, c[None])[0]))
         best = int(np.nanargmin(np.where(np.isfinite(costs), costs, np.inf)))
         scanned = {"candidates": len(cands), "best": best,
                    "costs": [c if np.isfinite(c) else None for c in costs]}
         u0 = cands[best]
     u, x, S, cost, conv, it = prob.solve(u0[None], x0, iters=max_iter)
+    restarts = 0
+    for restarts in range(1, MAX_RESTARTS + 1):  # noqa: B007 - the count is reported
+        # A Levenberg-Marquardt run can stop on a tiny gain of a heavily damped step (or on
+        # an inexact nuisance) away from the optimum: restart while the Gauss-Newton model
+        # still predicts a decrease of the cost by more than RESTART_DECREASE.
+        _, g_end, _, _ = prob.schur(x, u)
+        try:
+            dec = float(g_end[0] @ np.linalg.solve(S[0], g_end[0]))
+        except np.linalg.LinAlgError:
+            dec = float(g_end[0] @ np.linalg.pinv(S[0]) @ g_end[0])
+        if not dec > RESTART_DECREASE * max(float(cost[0]) / prob.dof(), 1e-300):
+            restarts -= 1
+            break
+        u, x, S, cost, conv, it2 = prob.solve(u, x, iters=max_iter)
+        it += it2
     u, S = u[0], S[0]
     s2 = float(cost[0] / prob.dof())
+    # Real least squares on the stacked (Re, Im) whitened residuals, each of variance 1/2
+    # (circular noise, E|r|^2 = 1): its Gauss-Newton matrix is S = Re J^H J, so
+    # Cov(u) = (1/2) S^-1 s^2 (Seber & Wild 1989, Nonlinear Regression, eq. 2.21, with
+    # sigma^2 = s^2 / 2 per real residual).
     try:
-        cov = np.linalg.inv(S) * s2
+        cov = np.linalg.inv(S) * (0.5 * s2)
     except np.linalg.LinAlgError:
-        cov = np.linalg.pinv(S) * s2
+        cov = np.linalg.pinv(S) * (0.5 * s2)
     if not np.all(np.isfinite(cov)) or np.any(np.diag(cov) < 0):
         raise FitError("forward fit: the joint parameters are not identifiable from these data "
                        "(singular Gauss-Newton matrix); narrow the band or simplify the model")
@@ -491,7 +550,8 @@ def forward_fit(
                         {"eiv": eiv, "cost": float(cost[0]), "dof": prob.dof(),
                          "n_lines": int(f), "coupled_entries": int(m * m),
                          "subsystem_entries": int(prob.mr.size),
-                         "subsystem_snr": snr, "start_scan": scanned})
+                         "subsystem_snr": snr, "start_scan": scanned,
+                         "restarts": restarts})
     if bootstrap:
         res.bootstrap = _bootstrap(prob, data, C, Sb, owners, spec, u, x, int(bootstrap), seed,
                                    eiv, max_iter)
@@ -559,3 +619,56 @@ def _bootstrap(prob: _Problem, data: JointData, C, Sb, owners, spec: ParamSpec, 
         "values": values,
         "cov_u": np.cov(U.T) if U.shape[1] > 1 else np.atleast_2d(np.var(U, ddof=1)),
     }
+
+
+def profile_fits(data: JointData, spec: ParamSpec, u: np.ndarray, Y_fit: np.ndarray,
+                 starts: np.ndarray, fixed: np.ndarray, *, eiv: bool = True, iters: int = 12
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Constrained refits for a profile likelihood, batched over groups.
+
+    Parameters
+    ----------
+    data, spec
+        As for :func:`forward_fit`.
+    u : ndarray, shape (P,)
+        The unconstrained optimum (unused except for shapes).
+    Y_fit : ndarray, shape (n_freq, 2n, 2n)
+        Its fitted nuisance (the warm start of every group).
+    starts : ndarray, shape (G, P)
+        Start of each group; the parameters ``fixed`` (G, P) stay at their start.
+    iters : int
+        Outer iterations of each constrained fit (the start is near the optimum).
+
+    Returns
+    -------
+    cost : ndarray (G,)
+        Minimised cost of each group (the cost of (2), so that twice its rise above the
+        optimum's, over ``s^2``, is the likelihood-ratio statistic).
+    u_fit : ndarray (G, P)
+    converged : ndarray (G,) bool
+    """
+    C, Sb, owners = _blocks(data)
+    f, m = C.data.shape[0], C.data.shape[1]
+    G = starts.shape[0]
+    E = sum(1 for r in range(m) for s_ in range(r, m) if owners[r] == owners[s_])
+    per_group = 16 * f * (m * m) * max(E, 1) * 6
+    costs, us, convs = [], [], []
+    same = np.zeros((m, m), bool)
+    for r in range(m):
+        for s_ in range(m):
+            same[r, s_] = owners[r] == owners[s_]
+    for sl in chunk_lines(G, per_group, 2 * GROUP_BYTES):
+        g = sl.stop - sl.start
+        shape = (g, f, m, m)
+        pb = _Problem(data.omega, np.broadcast_to(C.data, shape), np.broadcast_to(C.var, shape),
+                      np.broadcast_to(np.where(same, Sb.data, 0.0), shape),
+                      np.broadcast_to(Sb.var, shape), owners, spec, eiv)
+        pb.inner_atol = PROFILE_INNER_ATOL
+        x0 = (Y_fit[:, pb.R, pb.C][None].repeat(g, axis=0).reshape(-1, pb.E) if eiv
+              else pb.x0())
+        with np.errstate(all="ignore"):
+            ub, _, _, cost, conv, _ = pb.solve(starts[sl], x0, iters=iters, fixed=fixed[sl])
+        costs.append(cost)
+        us.append(ub)
+        convs.append(conv)
+    return np.concatenate(costs), np.concatenate(us), np.concatenate(convs)

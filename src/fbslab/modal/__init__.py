@@ -1,5 +1,5 @@
-"""Modal fitting on top of sdypy-EMA: LSCF poles, automatic stabilisation picking, pole
-refinement, LSFD residues with residual terms, scaled shapes and FRF regeneration.
+"""Modal fitting: poly-reference LSCF (own) or sdypy-EMA's LSCF poles, automatic stabilisation
+picking, pole refinement, LSFD residues with residual terms, scaled shapes and FRF regeneration.
 
 >>> from fbslab.modal import fit
 >>> mm = fit(frf, band=(100, 2500))          # doctest: +SKIP
@@ -8,7 +8,12 @@ refinement, LSFD residues with residual terms, scaled shapes and FRF regeneratio
 
 Modules, one job each:
 
-* :mod:`.poles` -- LSCF poles over model orders (sdypy-EMA ``get_poles``), grid checks;
+* :mod:`.plscf` -- poly-reference LSCF (PolyMAX family): matrix denominator over all inputs,
+  participation vectors; the pole estimator with two references or more;
+* :mod:`.poles` -- LSCF poles over model orders (sdypy-EMA ``get_poles``), grid checks; the
+  estimator with one reference, and the cross-check (``fit(..., estimator="lscf")``);
+* :mod:`.evidence` -- each mode's evidence in the data in units of the noise (likelihood-ratio
+  test), the robust noise estimate;
 * :mod:`.picker` -- automatic stabilisation analysis, clustering, persistence and
   significance tests, rejected candidates;
 * :mod:`.lsfd` -- residues/residuals for given poles (own basis, sdypy-EMA ``get_constants``),
@@ -44,6 +49,7 @@ from .fit import (
 from .lsfd import pseudo_poles, significance
 from .model import ModalModel, scale_shapes
 from .picker import STATUS, Cluster, PickerOptions, StabilisationResult, pick_poles
+from .plscf import PLSCFPoles, plscf_poles
 from .poles import LSCFPoles, check_grid, lscf_poles
 
 __all__ = [
@@ -62,6 +68,8 @@ __all__ = [
     "STATUS",
     "pick_poles",
     "LSCFPoles",
+    "PLSCFPoles",
+    "plscf_poles",
     "lscf_poles",
     "check_grid",
     "DEFAULT_MAX_ORDER",

@@ -6,10 +6,12 @@ Pipeline (every step vectorised over the frequency lines):
 1. band lines: ``[fmin, fmax]``, 0 Hz excluded; uniform lines ``k * df`` required;
 2. every FRF column scaled to unit RMS over the band (the poles do not depend on the column
    scaling; this lets small-unit FRFs, e.g. rotations, weigh in the common denominator);
-3. LSCF poles for orders 1 .. ``max_order`` (sdypy-EMA ``get_poles``), with all references
-   stacked as extra outputs: one common denominator, poles consistent across references; a
-   band far from 0 Hz is zoomed (:mod:`fbslab.modal.poles`);
-4. automatic stabilisation picking (:mod:`fbslab.modal.picker`);
+3. poles for orders 1 .. ``max_order``: with two references or more the poly-reference LSCF
+   (:mod:`fbslab.modal.plscf`: matrix denominator, participation vectors), with one
+   sdypy-EMA's LSCF (``get_poles``, references stacked as extra outputs); a band far from
+   0 Hz is zoomed (:mod:`fbslab.modal.poles`);
+4. automatic stabilisation picking (:mod:`fbslab.modal.picker`: stability, clustering with
+   1 - MAC, evidence and significance tests, coincident clusters merged);
 5. output-error refinement of the picked poles (:func:`fbslab.modal.lsfd.refine_poles`),
    which removes the low bias of the LSCF damping under noise, with the residual terms (mass
    line, stiffness polynomial, the residual poles, and the pseudo-poles of each band edge);
@@ -21,7 +23,12 @@ Pipeline (every step vectorised over the frequency lines):
    ``UR_k s^k, k >= 1`` of the joint LSFD (sdypy-EMA has only the constant); by the projection
    theorem the result is the joint least-squares solution, cross-checked by our own LSFD
    (``info["lsfd_sdypy_vs_own"]``);
-7. mode shapes scaled from the driving points (:func:`fbslab.modal.model.scale_shapes`).
+7. the picked poles that refinement could not settle become residual poles, the ones
+   without evidence at the refined poles are dropped (:mod:`fbslab.modal.evidence`), ``n_modes``
+   keeps the N with the most evidence; a pole whose residue matrix has a second rank-1 part
+   with evidence is a repeated root, reported as two modes (:func:`multiplicity`); bands
+   where the misfit stays far above the noise are warned about (:func:`unresolved_bands`);
+8. mode shapes scaled from the driving points (:func:`fbslab.modal.model.scale_shapes`).
 
 Rigid-body modes: a free rigid-body mode is a double pole at 0 Hz: it cannot be fitted as a
 pole (LSCF returns meaningless poles near 0 Hz and LSFD's simple-pole terms cannot represent
@@ -43,6 +50,7 @@ import numpy as np
 from .._validate import check_band as _band
 from ..errors import FitError, IllConditionedWarning, ValidationError
 from ..frf import FRF
+from .evidence import drop_unevident, evidence, evidence_threshold
 from .lsfd import (
     drop_insignificant,
     ema_constants,
@@ -55,7 +63,8 @@ from .lsfd import (
 )
 from .model import ModalModel, scale_shapes
 from .picker import PickerOptions, insignificant_reason, pick_poles
-from .poles import check_grid, lscf_poles
+from .plscf import plscf_poles
+from .poles import LSCFPoles, check_grid, lscf_poles
 
 __all__ = ["fit", "fit_each_reference", "band_lines", "DEFAULT_MAX_ORDER", "DEFAULT_UPPER_ORDER"]
 
@@ -171,6 +180,7 @@ def fit(
     upper_residual: bool = True,
     upper_order: int = DEFAULT_UPPER_ORDER,
     refine: bool = True,
+    estimator: str = "auto",
     options: PickerOptions | None = None,
     **picker_options: Any,
 ) -> ModalModel:
@@ -184,7 +194,8 @@ def fit(
     band : (fmin, fmax), optional
         Band in Hz (default: all lines). Lines at 0 Hz are never used.
     n_modes : int, optional
-        Keep the N most populated stable clusters; :class:`FitError` if fewer exist.
+        Keep the N modes with the most evidence in the data (the others stay residual poles);
+        :class:`FitError` if fewer are found.
     max_order : int, optional
         Highest LSCF order (pole pairs); default ``max(30, 2 n_modes + 10)``, capped at a
         quarter of the band lines.
@@ -199,6 +210,11 @@ def fit(
     refine : bool
         Output-error refinement of the picked poles (recommended; removes the LSCF damping
         bias under noise, and brings noise-free poles to round-off).
+    estimator : {"auto", "plscf", "lscf"}
+        Pole estimator: the poly-reference LSCF (:mod:`fbslab.modal.plscf`, matrix
+        denominator, participation vectors that separate close modes seen differently by the
+        references) or sdypy-EMA's single-reference LSCF (references stacked as outputs).
+        ``"auto"``: pLSCF with two references or more, sdypy-EMA's LSCF with one.
     options : PickerOptions, optional
     **picker_options
         Fields of :class:`PickerOptions` (``tol_freq=``, ``min_mac=``, ...).
@@ -269,8 +285,8 @@ def fit(
                "upper": pseudo_poles(float(freq_l[0]), float(freq_l[-1]), df, lower=False,
                                      upper=upper_residual)}
     pseudo_l = np.concatenate([sides_l["lower"], sides_l["upper"]])
-    lscf = lscf_poles(freq_l, Hl, max_order, frf.quantity)
-    stab = pick_poles(lscf, freq, Hw, frf.quantity, n_modes, opt, lower_residual,
+    lscf = pole_search(freq_l, frf.data[lmask], Hl, max_order, frf.quantity, estimator)
+    stab = pick_poles(lscf, freq, Hw, frf.quantity, None, opt, lower_residual,
                       min(n_upper, 1), n_upper_significance=n_upper, search_freq=freq_l,
                       search_H=Hl, pseudo=pseudo_l)
     if not stab.picked:
@@ -280,6 +296,8 @@ def fit(
     ids = list(stab.picked) + list(stab.residual)
     poles0 = np.array([stab.cluster_by_id(c).pole for c in ids])
     info: dict[str, Any] = {
+        "estimator": "sdypy-EMA LSCF (references stacked)" if isinstance(lscf, LSCFPoles)
+                     else "pLSCF (poly-reference)",
         "max_order": int(max_order),
         "max_order_auto": auto_info,
         "min_orders": int(stab.min_orders),
@@ -294,6 +312,23 @@ def fit(
     # the clusters found insignificant by the picker (ghost and noise poles) stay residual
     # poles, held at their LSCF values: refined, a ghost drifts to its bounds
     ghost = np.array([stab.cluster_by_id(c).reason.startswith("insignificant") for c in ids])
+    pre_reasons: dict[int, str] = {}
+    # a ghost within the half-power half-width of a mode only shares its data (nearly
+    # collinear basis: large opposite residues, a spurious second rank in the mode's
+    # residues): left out of the model
+    if ghost.any() and (~ghost).any():
+        pm = poles0[~ghost]
+        d = np.abs(poles0[ghost][:, None] - pm[None, :]) < -pm.real[None, :]
+        near = np.zeros(len(ids), bool)
+        near[np.flatnonzero(ghost)[d.any(axis=1)]] = True
+        if near.any():
+            info["ghosts_next_to_modes_dropped_hz"] = [float(x) for x in
+                                                       np.abs(poles0[near]) / (2 * np.pi)]
+            for c in np.array(ids)[near]:
+                pre_reasons[int(c)] = ("insignificant ghost within the half-power band of a "
+                                       "mode: left out of the model")
+            ids = [c for c, k in zip(ids, near) if not k]
+            poles0, ghost = poles0[~near], ghost[~near]
     poles = poles0.copy()
     if refine:
         def run(pseudo):
@@ -322,31 +357,71 @@ def fit(
         if rinfo["reverted"]:
             fk = ", ".join(f"{abs(poles[k]) / 2 / np.pi:.6g}" for k in rinfo["reverted"])
             warnings.warn(f"pole refinement stopped on its search bound for the pole(s) at {fk} "
-                          "Hz: the LSCF start was far from the optimum; kept the LSCF pole",
+                          "Hz: the LSCF start was far from the optimum; kept at the LSCF pole "
+                          "as residual pole(s), not reported as modes",
                           UserWarning, stacklevel=2)
-    # modes: the significant poles in the band (with n_modes: the picked clusters); the others
-    # (ghost and noise poles, edge clusters of the LSCF margin, a pole refined across an edge)
-    # are residual poles
+    # modes: the significant, evident poles in the band that the refinement settled; the
+    # others (ghost poles, edge clusters of the LSCF margin, a pole refined across an edge, a
+    # pole the refinement could not settle) are residual poles; poles with no evidence in the
+    # data (noise poles) are dropped
     f_ref = np.abs(poles) / (2 * np.pi)
     in_band = (f_ref >= lo) & (f_ref <= hi)
-    picked = np.array([c in stab.picked for c in ids])
+    is_mode = in_band & ~ghost
+    reasons: dict[int, str] = dict(pre_reasons)
+    dropped = np.zeros(len(ids), bool)
+    if refine:
+        for k in info["refinement"]["reverted"]:
+            if is_mode[k]:
+                is_mode[k] = False
+                reasons[ids[k]] = ("refinement could not settle it (stopped on its search "
+                                   "bound): kept as a residual pole, not a mode")
+    if refine and opt.min_significance is not None and is_mode.any():
+        # significance again at the refined poles
+        kept, sig, sig_p = drop_insignificant(poles[is_mode], omega_l, Hl,
+                                              opt.min_significance, frf.quantity,
+                                              lower_residual, n_upper, pseudo_l,
+                                              poles[~is_mode & ~ghost & ~in_band])
+        idx = np.flatnonzero(is_mode)
+        is_mode[idx[~kept]] = False
+        for k in np.flatnonzero(~kept):
+            reasons[ids[idx[k]]] = insignificant_reason(float(sig[k]), float(sig_p[k]),
+                                                        opt.min_significance,
+                                                        " at the refined pole")
+    evid = np.full(len(ids), np.nan)
+    if opt.evidence_alpha is not None and is_mode.any():
+        # evidence at the refined poles, in units of the noise (fbslab.modal.evidence)
+        kept, ev, thr = drop_unevident(poles[is_mode], omega, Hw, frf.quantity,
+                                       lower_residual, n_upper, poles[~is_mode],
+                                       alpha=opt.evidence_alpha)
+        idx = np.flatnonzero(is_mode)
+        evid[idx] = ev
+        is_mode[idx[~kept]] = False
+        dropped[idx[~kept]] = True
+        info["evidence_threshold"] = float(thr)
+        for k in np.flatnonzero(~kept):
+            reasons[ids[idx[k]]] = (f"no evidence in the data at the refined pole: {ev[k]:.3g}"
+                                    f" < {thr:.3g} noise variances: a noise pole, dropped")
     if n_modes is not None:
-        is_mode = picked
-    else:
-        is_mode = in_band & ~ghost
-        if refine and opt.min_significance is not None and is_mode.any():
-            # significance again at the refined poles
-            kept, sig, sig_p = drop_insignificant(poles[is_mode], omega_l, Hl,
-                                                  opt.min_significance, frf.quantity,
-                                                  lower_residual, n_upper, pseudo_l,
-                                                  poles[~in_band & ~ghost])
-            idx = np.flatnonzero(is_mode)
-            is_mode[idx[~kept]] = False
-            stab = _reclassify(stab, ids, is_mode, {ids[idx[k]]: (float(sig[k]), float(sig_p[k]))
-                                                    for k in np.flatnonzero(~kept)},
-                               opt.min_significance)
-        else:
-            stab = _reclassify(stab, ids, is_mode, {}, opt.min_significance or 0.0)
+        if int(is_mode.sum()) < n_modes:
+            found = ", ".join(f"{x:.6g}" for x in np.sort(f_ref[is_mode])) or "none"
+            raise FitError(f"only {int(is_mode.sum())} mode(s) found in {bdesc}, {n_modes} "
+                           f"asked (found at {found} Hz)")
+        # the N modes that explain most of the data (evidence; significance without it)
+        score = evid.copy()
+        if not np.isfinite(score[is_mode]).all():
+            score = np.array([stab.cluster_by_id(c).significance for c in ids])
+        idx = np.flatnonzero(is_mode)
+        rank = idx[np.argsort(-np.nan_to_num(score[idx], nan=-np.inf))]
+        for k in rank[n_modes:]:
+            is_mode[k] = False
+            reasons[ids[k]] = (f"beyond the {n_modes} modes that explain most of the data "
+                               "(n_modes): kept as a residual pole")
+    ev_by_id = {c: float(e) for c, e in zip(ids, evid) if np.isfinite(e)}
+    keep_model = ~dropped
+    ids = [c for c, k in zip(ids, keep_model) if k]
+    poles, poles0, is_mode, ghost = (x[keep_model] for x in (poles, poles0, is_mode, ghost))
+    evid = evid[keep_model]
+    stab = _reclassify(stab, ids, is_mode, reasons, ev_by_id)
     if not is_mode.any():
         raise FitError(f"no stable mode left in {bdesc} after the pole refinement")
     info["lscf_poles"] = [[float(p.real), float(p.imag)] for p in poles0[is_mode]]
@@ -357,6 +432,11 @@ def fit(
     mode_ids = [c for k, c in enumerate(ids) if is_mode[k]]
     stab = replace(stab, picked=tuple(int(mode_ids[k]) for k in order))
     info["residual_poles_lscf_hz"] = [float(x) for x in np.abs(edge) / (2 * np.pi)]
+    info["evidence"] = [float(x) for x in evid[is_mode][order]]
+    info["residual_pole_list"] = [
+        {"frequency_hz": float(abs(p) / (2 * np.pi)), "damping_ratio": float(-p.real / abs(p)),
+         "reason": stab.cluster_by_id(c).reason}
+        for p, c in zip(edge, [c for k, c in enumerate(ids) if not is_mode[k]])]
     fixed = np.concatenate([edge, fixed])
     info["n_residual_poles"] = int(fixed.size)
     info["rejected"] = stab.rejected
@@ -403,6 +483,33 @@ def fit(
     info["significance"] = [float(x) for x in s_n]
     info["significance_with_pseudo_poles"] = [float(x) for x in s_p]
     residues = R_all[:, :m].reshape(n_out, n_in, m)
+    # repeated roots: a pole whose residue matrix has a second rank-1 part with evidence
+    # (noise variance: the larger of the robust estimate and the misfit, so that a poor fit
+    # does not pass its model error off as a second shape)
+    _, sigma2 = evidence(poles, omega, Hw, frf.quantity, lower_residual, n_upper, fixed)
+    # candidates: the poles that absorbed a coincident cluster (the pLSCF saw two poles there)
+    cand = np.array([stab.cluster_by_id(c).coincident > 0 for c in stab.picked], bool)
+    mult = multiplicity(poles, residues, omega, rms.reshape(n_out, n_in),
+                        np.maximum(sigma2, err**2), frf.quantity, cand)
+    info["multiplicity"] = [int(x) for x in mult]
+    info["noise_rms"] = [float(x) for x in np.sqrt(sigma2) * rms]
+    noise_rel = float(np.sqrt(np.mean(sigma2)))
+    info["noise_relative_rms"] = noise_rel
+    info["misfit_to_noise"] = float(info["relative_rms_misfit"] / max(noise_rel, 1e-300))
+    # (noise floor 1e-3 of each FRF's RMS: noise-free data, e.g. a coupled prediction, are
+    # fitted to the model's accuracy, not to a noise level)
+    info["unresolved"] = unresolved_bands(freq, (fitted - H2d) / rms,
+                                          np.maximum(sigma2, UNRESOLVED_FLOOR**2), poles)
+    for u in info["unresolved"]:
+        warnings.warn(f"misfit {u['misfit_to_noise']:.3g}x the estimated noise in "
+                      f"{u['band_hz'][0]:.6g}-{u['band_hz'][1]:.6g} Hz: {u['note']}",
+                      UserWarning, stacklevel=2)
+    if np.any(mult > 1):
+        poles, residues, rep = split_repeated(poles, residues, mult)
+        stab = replace(stab, picked=tuple(stab.picked[k] for k in rep))
+        for key in ("significance", "significance_with_pseudo_poles", "evidence", "lscf_poles"):
+            if len(info.get(key, ())) == mult.size:
+                info[key] = [info[key][k] for k in rep]
     scaled = scale_shapes(residues, frf.outputs, frf.inputs)
     dofs, shapes = scaled if scaled is not None else ((), None)
     return ModalModel(
@@ -414,17 +521,173 @@ def fit(
     )
 
 
-def _reclassify(stab, ids, is_mode, dropped: dict[int, tuple[float, float]], threshold: float):
+ESTIMATORS = ("auto", "plscf", "lscf")
+#: A second singular value of a pole's residue matrix above this fraction of the first, and
+#: with evidence in the data, makes the pole a repeated root (two modes).
+REPEATED_RATIO = 0.05
+
+
+def multiplicity(poles: np.ndarray, residues: np.ndarray, omega: np.ndarray, rms: np.ndarray,
+                 sigma2: np.ndarray, quantity: str,
+                 candidates: np.ndarray | None = None) -> np.ndarray:
+    """Multiplicity (1 or 2) of each pole from the rank of its residue matrix.
+
+    A simple mode has a rank-1 residue matrix ``psi l^T`` (n_out x n_in); a repeated root
+    with two independent shapes seen by the references has rank 2. The second rank-1 part
+    ``s_2 u_2 v_2^T`` of the SVD counts when ``s_2 / s_1 > REPEATED_RATIO`` and its
+    contribution to the data, in units of each column's noise variance, exceeds the evidence
+    threshold (:mod:`fbslab.modal.evidence`).
+
+    Parameters
+    ----------
+    poles : ndarray, shape (m,)
+    residues : ndarray, shape (n_out, n_in, m)
+    omega : ndarray, shape (n_f,)
+    rms : ndarray, shape (n_out, n_in)
+        Column scales of the data the noise variances refer to.
+    sigma2 : ndarray, shape (n_out n_in,)
+        Noise variances of the scaled columns.
+    candidates : ndarray of bool, shape (m,), optional
+        Poles that may be repeated: those where the estimator found two coincident poles
+        (orthogonal participation vectors at one frequency); default all.
+
+    Returns
+    -------
+    ndarray of int, shape (m,)
+    """
+    n_out, n_in, m = residues.shape
+    out = np.ones(m, int)
+    if min(n_out, n_in) < 2:
+        return out
+    thr = evidence_threshold(omega.size, n_out * n_in)
+    U, sv, Vh = np.linalg.svd(residues.transpose(2, 0, 1), full_matrices=False)
+    ok = sv[:, 1] > REPEATED_RATIO * sv[:, 0]
+    if candidates is not None:
+        ok &= candidates
+    for r in np.flatnonzero(ok):  # candidate poles only
+        R2 = sv[r, 1] * np.outer(U[r, :, 1], Vh[r, 1, :]).reshape(-1, 1)
+        H2 = synthesise(poles[r:r + 1], R2, np.zeros(R2.shape[0]), np.zeros((R2.shape[0], 0)),
+                        omega, quantity) / rms.reshape(1, -1)
+        if float(np.sum(np.sum(np.abs(H2) ** 2, axis=0) / sigma2)) > thr:
+            out[r] = 2
+    return out
+
+
+#: Local misfit above this multiple of the noise (RMS over a window) marks a band unresolved.
+UNRESOLVED_FACTOR = 3.0
+#: Relative misfit (of each FRF's RMS) below which no band is reported unresolved.
+UNRESOLVED_FLOOR = 1e-3
+
+
+def unresolved_bands(freq: np.ndarray, E: np.ndarray, sigma2: np.ndarray,
+                     poles: np.ndarray) -> list[dict[str, Any]]:
+    """Bands where the model misfit stays far above the estimated noise.
+
+    The misfit of each line (RMS over the columns of the residual ``E``, in units of each
+    column's noise) is smoothed over a window of 1 % of the band's centre frequency (at
+    least 5 lines); runs above ``UNRESOLVED_FACTOR`` are reported with the modes inside them:
+    an unresolved close pair or a repeated root (suspected multiplicity: the modes found
+    there plus one), or a mode missed.
+
+    Returns
+    -------
+    list of dict
+        ``{"band_hz": [f0, f1], "misfit_to_noise": peak, "modes_hz": [...],
+        "suspected_multiplicity": k, "note": text}``
+    """
+    from scipy.ndimage import uniform_filter1d
+
+    r = np.sqrt(np.mean(np.abs(E) ** 2 / sigma2[None, :], axis=1))
+    df = float(freq[1] - freq[0]) if freq.size > 1 else 1.0
+    win = max(5, int(round(0.01 * float(np.median(freq)) / df)))
+    rs = np.sqrt(uniform_filter1d(r**2, win, mode="nearest"))
+    bad = rs > UNRESOLVED_FACTOR
+    out: list[dict[str, Any]] = []
+    if not bad.any():
+        return out
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], bad.astype(int), [0]])))
+    fmodes = np.abs(poles) / (2 * np.pi)
+    for a, b in zip(edges[::2], edges[1::2]):  # runs of lines (few)
+        f0, f1 = float(freq[a]), float(freq[b - 1])
+        inside = fmodes[(fmodes >= f0 * 0.99) & (fmodes <= f1 * 1.01)]
+        k = int(inside.size) + 1
+        note = (f"{inside.size} mode(s) found there ({', '.join(f'{x:.6g}' for x in inside)} Hz)"
+                if inside.size else "no mode found there") + \
+               f": suspected unresolved close or repeated modes (multiplicity >= {k}) or a " \
+               "missed mode; more references that see them differently may separate them"
+        out.append({"band_hz": [f0, f1], "misfit_to_noise": float(rs[a:b].max()),
+                    "modes_hz": [float(x) for x in inside], "suspected_multiplicity": k,
+                    "note": note})
+    return out
+
+
+def split_repeated(poles: np.ndarray, residues: np.ndarray, mult: np.ndarray):
+    """Each pole of multiplicity 2 as two modes with the two rank-1 parts of its residues.
+
+    Returns the poles (m'), the residues (n_out, n_in, m') and the index of each new mode's
+    original pole (m'); the residues of each original pole add up unchanged.
+    """
+    new_p, new_r, rep = [], [], []
+    for r in range(poles.size):  # modes (not lines)
+        if mult[r] == 1:
+            new_p.append(poles[r])
+            new_r.append(residues[:, :, r])
+            rep.append(r)
+            continue
+        U, sv, Vh = np.linalg.svd(residues[:, :, r], full_matrices=False)
+        rest = residues[:, :, r] - sv[0] * np.outer(U[:, 0], Vh[0])
+        new_p += [poles[r], poles[r]]
+        new_r += [sv[0] * np.outer(U[:, 0], Vh[0]), rest]
+        rep += [r, r]
+    return np.array(new_p), np.stack(new_r, axis=2), rep
+
+
+def pole_search(freq: np.ndarray, H3: np.ndarray, Hw: np.ndarray, max_order: int,
+                quantity: str, estimator: str = "auto"):
+    """Poles over model orders from the chosen estimator (see :func:`fit`).
+
+    Parameters
+    ----------
+    freq : ndarray, shape (n_f,)
+    H3 : ndarray, shape (n_f, n_out, n_in)
+        Unscaled FRFs (the pLSCF scales rows and columns itself).
+    Hw : ndarray, shape (n_f, n_out n_in)
+        FRF columns scaled to unit RMS (the single-reference LSCF).
+    max_order : int
+        Highest order: pole pairs of the LSCF, matrix-polynomial order of the pLSCF.
+
+    Returns
+    -------
+    LSCFPoles or PLSCFPoles
+    """
+    if estimator not in ESTIMATORS:
+        raise ValidationError(f"estimator: expected one of {', '.join(ESTIMATORS)}, "
+                              f"got {estimator!r}")
+    n_in = H3.shape[2]
+    if estimator == "lscf" or (estimator == "auto" and n_in == 1):
+        return lscf_poles(freq, Hw, max_order, quantity)
+    # D_o H D_i is a right fraction with the same poles (see fbslab.modal.plscf)
+    d_o = np.sqrt(np.mean(np.abs(H3) ** 2, axis=(0, 2)))
+    Hs = H3 / np.where(d_o > 0, d_o, 1.0)[None, :, None]
+    d_i = np.sqrt(np.mean(np.abs(Hs) ** 2, axis=(0, 1)))
+    Hs = Hs / np.where(d_i > 0, d_i, 1.0)[None, None, :]
+    # matrix orders 1..max_order: n_i roots per order, at least as many as the stacked LSCF
+    # (on the reducer subsystems the pLSCF poles of order n are as converged as the LSCF
+    # poles of n pairs, not of 2 n / n_i pairs)
+    return plscf_poles(freq, Hs, max_order)
+
+
+def _reclassify(stab, ids, is_mode, reasons: dict[int, str], evidence: dict[int, float]):
     """The stabilisation result after the refinement: ``picked`` (modes) and ``residual``
-    from ``is_mode`` (over ``ids``); clusters in ``dropped`` ({id: significances}) were found
-    insignificant at their refined poles."""
+    from ``is_mode`` (over ``ids``); ``reasons`` ({cluster id: text}) says why a cluster is
+    not a mode (a cluster without one that is not a mode was refined across the band edge)."""
     modes = {c for c, k in zip(ids, is_mode) if k}
     clusters = []
     for c in stab.clusters:
-        if c.id in dropped:
-            c = replace(c, accepted=False, significance=dropped[c.id][0],
-                        reason=insignificant_reason(*dropped[c.id], threshold,
-                                                    " at the refined pole"))
+        if c.id in evidence:
+            c = replace(c, evidence=evidence[c.id])
+        if c.id in reasons:
+            c = replace(c, accepted=False, reason=reasons[c.id])
         elif c.id in modes and not c.accepted:
             c = replace(c, accepted=True, reason="")
         elif c.id in ids and c.id not in modes and c.accepted:

@@ -227,6 +227,37 @@ class ModalModel:
             return None
         return self.shapes * np.sqrt(2j * self.poles.imag)[None, :]
 
+    def output_shapes(self) -> tuple[np.ndarray, np.ndarray]:
+        """Shape over the outputs and participation over the inputs of each mode.
+
+        The best rank-1 form ``s u v^H`` of each mode's residue matrix (SVD; a mode split from
+        a repeated root has a rank-1 residue matrix of its own): ``u`` over the measured
+        outputs, ``conj(v)`` over the inputs, each unit-normalised at its largest entry (that
+        entry real, positive).
+
+        Returns
+        -------
+        shapes : ndarray, shape (n_out, m)
+        participation : ndarray, shape (n_in, m)
+        """
+        U, _, Vh = np.linalg.svd(self.residues.transpose(2, 0, 1), full_matrices=False)
+        u, v = U[:, :, 0].T, Vh[:, 0, :].T  # (n_out, m), (n_in, m)
+
+        def unit(x):
+            k = np.argmax(np.abs(x), axis=0)
+            top = x[k, np.arange(x.shape[1])]
+            return x / np.where(top == 0, 1.0, top)[None, :]
+
+        return unit(u), unit(v)
+
+    @property
+    def mpc(self) -> np.ndarray:
+        """Modal phase collinearity (0..1) of each mode's output shape, shape (m,)
+        (:func:`fbslab.compare.mpc`; 1 for a real, i.e. proportionally damped, shape)."""
+        from ..compare import mpc
+
+        return np.atleast_1d(mpc(self.output_shapes()[0])).astype(float)
+
     def table(self):
         """The modes as a pandas DataFrame (one row per mode)."""
         import pandas as pd

@@ -8,16 +8,23 @@ modal analysis", MSSP 29, 2012, for the clustering stage), made automatic:
 1. *Candidates*: LSCF poles of every order with ``fmin <= f <= fmax`` and ``0 < zeta <
    zeta_max``; the others are counted as discarded.
 2. *Stability* between successive orders: each candidate of order n is matched with the
-   nearest-frequency candidate of order n - 1; it is frequency-stable when
-   ``|df|/f < tol_freq``, damping-stable when ``|dzeta|/zeta < tol_damping`` and shape-stable
-   when the MAC of the two LSFD residue vectors (one LSFD per order, all candidates of that
-   order, columns scaled to unit RMS) exceeds ``min_mac``. Status codes: 0 new/unstable,
-   1 frequency, 2 frequency + damping, 3 frequency + shape, 4 all three ("stable").
-3. *Clustering*: the stable candidates are grouped by agglomerative (average-linkage)
-   clustering on ``(ln f / cluster_freq, ln zeta / cluster_damping)``, cut at distance 1.
-4. *Physical modes*: a cluster is a mode only when it is populated over at least
-   ``min_orders`` distinct model orders. With ``n_modes`` the N most populated ones are kept.
-   Every other cluster is reported as rejected, with the reason.
+   nearest candidate of order n - 1 (in frequency, and in participation vector with the
+   pLSCF); it is frequency-stable when ``|df|/f < tol_freq``, damping-stable when
+   ``|dzeta|/zeta < tol_damping`` and shape-stable when the MAC of the two vectors exceeds
+   ``min_mac``: the pLSCF participation vectors with two references or more, otherwise the
+   LSFD residue vectors (one LSFD per order, columns scaled to unit RMS). Status codes:
+   0 new/unstable, 1 frequency, 2 frequency + damping, 3 frequency + shape, 4 all three.
+3. *Clustering* (Reynders, Houbrechts, De Roeck 2012): average-linkage hierarchical
+   clustering of the stable candidates on the distance ``hypot(dln f / cluster_freq,
+   dln zeta / cluster_damping) + (1 - MAC) / MAC_SCALE``, cut at 1; a cluster holding two
+   poles of one order over several orders is split (close modes the cut merged).
+4. *Physical modes*: a cluster must be populated over a few orders (``MIN_POPULATED``, or
+   ``min_order_fraction`` of the orders from its first); then the evidence test (RSS drop in
+   noise variances, :mod:`fbslab.modal.evidence`: noise poles are dropped), coincident
+   clusters merged (a repeated root: one pole, multiplicity from its residues), and the
+   significance test (ghosts kept as residual poles). ``n_modes`` is applied by
+   :func:`fbslab.modal.fit.fit` on the evidence at the refined poles. Every other cluster
+   is reported as rejected, with the reason.
 
 The representative pole of a cluster is the median of its members (real and imaginary parts).
 sdypy-EMA's own ``select_closest_poles`` is not used: it takes the pole of order k - 1 where
@@ -36,6 +43,7 @@ import numpy as np
 from scipy.cluster.hierarchy import fcluster, linkage
 
 from ..errors import FitError, ValidationError
+from .evidence import EVIDENCE_ALPHA, drop_unevident
 from .lsfd import PSEUDO_SIGNIFICANCE, drop_insignificant, lsfd
 from .poles import LSCFPoles, PoleArray
 
@@ -44,7 +52,13 @@ __all__ = ["PickerOptions", "Cluster", "StabilisationResult", "pick_poles", "STA
 #: Candidates with at least this status are clustered (see the module docstring).
 CLUSTERED_STATUS = 2
 #: Fewest model orders a cluster must populate (whatever its first order).
-MIN_POPULATED = 4
+MIN_POPULATED = 3
+
+#: Two clusters closer than this fraction of the half-power half-width ``zeta |lambda|`` are
+#: one pole (a pair 0.5 % apart at 0.5 % damping is 1 half-width apart: kept apart).
+COINCIDENT = 0.5
+#: Fraction of the evidence threshold applied at the (unrefined) LSCF poles of the clusters.
+PICKER_EVIDENCE_FACTOR = 0.5
 
 #: Meaning of the status codes of :attr:`StabilisationResult.status`.
 STATUS = {0: "new", 1: "frequency", 2: "frequency+damping", 3: "frequency+shape", 4: "stable"}
@@ -70,6 +84,14 @@ class PickerOptions:
         Orders a cluster must populate to be a mode; None:
         ``max(3, ceil(min_order_fraction * max_order))``.
     min_order_fraction : float
+    min_significance : float or None
+        Share of the data near its frequency a mode must carry
+        (:func:`fbslab.modal.lsfd.significance`); below it a stable cluster is a ghost and
+        kept as a residual pole. None skips the test.
+    evidence_alpha : float or None
+        False-alarm probability of the evidence test (:mod:`fbslab.modal.evidence`): a
+        cluster without evidence in the data, in units of the noise, is a noise pole and
+        dropped. None skips the test.
     """
 
     tol_freq: float = 0.01
@@ -77,10 +99,11 @@ class PickerOptions:
     min_mac: float | None = 0.95
     zeta_max: float = 0.2
     cluster_freq: float = 0.01
-    cluster_damping: float = 0.25
+    cluster_damping: float = 0.5
     min_orders: int | None = None
-    min_order_fraction: float = 0.5
+    min_order_fraction: float = 0.15
     min_significance: float | None = 0.045
+    evidence_alpha: float | None = EVIDENCE_ALPHA
 
     def __post_init__(self) -> None:
         for name in ("tol_freq", "tol_damping", "zeta_max", "cluster_freq", "cluster_damping",
@@ -95,6 +118,11 @@ class PickerOptions:
                 or not math.isfinite(self.min_significance) or not 0 <= self.min_significance < 1):
             raise ValidationError(f"picker option min_significance={self.min_significance!r} "
                                   "must be in [0, 1) or None")
+        if self.evidence_alpha is not None and (
+                not isinstance(self.evidence_alpha, int | float)
+                or not 0 < self.evidence_alpha < 1):
+            raise ValidationError(f"picker option evidence_alpha={self.evidence_alpha!r} "
+                                  "must be in (0, 1) or None")
         if self.min_mac is not None and not (0 < self.min_mac <= 1):
             raise ValidationError(f"picker option min_mac={self.min_mac!r} must be in (0, 1]")
         if self.min_orders is not None and (not isinstance(self.min_orders, int)
@@ -151,6 +179,8 @@ class Cluster:
     accepted: bool
     reason: str = ""
     significance: float = math.nan
+    evidence: float = math.nan
+    coincident: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -232,6 +262,66 @@ def _mac(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return np.where(den > 0, num / den, 0.0)
 
 
+#: Weight of ``1 - MAC`` in the clustering distance (Reynders et al. 2012, eq. 9: the
+#: distance of two poles is their relative frequency (and damping) difference plus
+#: ``1 - MAC`` of their vectors); with it two poles of one close pair (orthogonal
+#: participation) are 1 / MAC_SCALE apart whatever their frequencies.
+MAC_SCALE = 0.2
+
+
+def _mac_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """MAC of every row of a (k, n) with every row of b (l, n): shape (k, l)."""
+    num = np.abs(np.conj(a) @ b.T) ** 2
+    den = np.sum(np.abs(a) ** 2, axis=1)[:, None] * np.sum(np.abs(b) ** 2, axis=1)[None, :]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(den > 0, num / den, 0.0)
+
+
+def _cluster(f: np.ndarray, z: np.ndarray, order: np.ndarray, vec: np.ndarray | None,
+             opt: PickerOptions) -> np.ndarray:
+    """Hierarchical clustering of stable poles (Reynders, Houbrechts, De Roeck 2012, sec. 3.2).
+
+    Distance ``sqrt((dln f / cluster_freq)^2 + (dln zeta / cluster_damping)^2) + (1 - MAC) /
+    MAC_SCALE``, average linkage, cut at 1. A cluster that holds two poles of one order in
+    several orders is a close pair the cut merged: it is split in as many sub-clusters as
+    its largest count per order (the poles of one order are distinct modes).
+
+    Returns
+    -------
+    ndarray of int, shape (k,)
+        Cluster labels from 0.
+    """
+    from scipy.spatial.distance import squareform
+
+    k = f.size
+    if k == 1:
+        return np.zeros(1, int)
+    lf, lz = np.log(f), np.log(z)
+    D = np.hypot((lf[:, None] - lf[None, :]) / opt.cluster_freq,
+                 (lz[:, None] - lz[None, :]) / opt.cluster_damping)
+    if vec is not None:
+        D = D + (1 - _mac_matrix(vec, vec)) / MAC_SCALE
+    np.fill_diagonal(D, 0.0)
+    D = 0.5 * (D + D.T)
+    labels = fcluster(linkage(squareform(D, checks=False), method="average"), t=1.0,
+                      criterion="distance") - 1
+    out = np.full(k, -1)
+    nxt = 0
+    for c in np.unique(labels):  # clusters (not lines)
+        mem = np.flatnonzero(labels == c)
+        counts = np.bincount(order[mem])
+        mult = int(counts.max())
+        if mult >= 2 and np.sum(counts >= 2) >= MIN_POPULATED and mem.size > mult:
+            sub = fcluster(linkage(squareform(D[np.ix_(mem, mem)], checks=False),
+                                   method="average"), t=mult, criterion="maxclust") - 1
+            out[mem] = nxt + sub
+            nxt += int(sub.max()) + 1
+        else:
+            out[mem] = nxt
+            nxt += 1
+    return out
+
+
 def pick_poles(
     lscf: LSCFPoles,
     freq: np.ndarray,
@@ -284,10 +374,16 @@ def pick_poles(
     c_lo, c_hi = float(search_freq[0]), float(search_freq[-1])
     keep = (f_all >= c_lo) & (f_all <= c_hi) & (z_all > 0) & (z_all < opt.zeta_max)
     order, pole = lscf.order[keep], lscf.pole[keep]
+    part = getattr(lscf, "participation", None)
+    # participation vectors of a poly-reference estimator (pLSCF) are the shape evidence of
+    # the candidates; with one reference (or sdypy-EMA's LSCF) the LSFD residue vectors are
+    use_part = part is not None and part.shape[1] >= 2
+    part = part[keep] if use_part else None
     f, z = f_all[keep], z_all[keep]
     n = pole.size
     omega = 2 * np.pi * freq
-    # pass 1: nearest-frequency match in the previous order, frequency and damping stability
+    # pass 1: match in the previous order (nearest in frequency, and in participation vector
+    # when there is one: close modes are told apart by it), frequency and damping stability
     match = np.full(n, -1)
     sf = np.zeros(n, bool)
     sz = np.zeros(n, bool)
@@ -297,38 +393,39 @@ def pick_poles(
         if idx.size == 0 or prev.size == 0:
             continue
         d = np.abs(np.log(f[idx][:, None] / f[prev][None, :]))
+        if use_part:
+            d = d + opt.tol_freq * (1 - _mac_matrix(part[idx], part[prev]))
         j = prev[np.argmin(d, axis=1)]
         match[idx] = j
         sf[idx] = np.abs(f[idx] / f[j] - 1) < opt.tol_freq
         sz[idx] = np.abs(z[idx] / z[j] - 1) < opt.tol_damping
-    # pass 2: shape stability. The residues of one order come from one LSFD over the
-    # frequency-consistent candidates of that order only (frequency-stable, or the match of a
-    # frequency-stable candidate of the next order): the wandering poles of an order would
-    # otherwise share the residues of the physical ones next to them and spoil their MAC.
+    # pass 2: shape stability, from the participation vectors (pLSCF) or the LSFD residues.
+    # The residues of one order come from one LSFD over the frequency-consistent candidates
+    # of that order only (frequency-stable, or the match of a frequency-stable candidate of
+    # the next order): the wandering poles of an order would otherwise share the residues of
+    # the physical ones next to them and spoil their MAC.
     mac = np.full(n, np.nan)
     sv = np.ones(n, bool)
+    vec = part
     if opt.min_mac is not None:
-        consistent = sf.copy()
-        consistent[match[sf]] = True
-        res = np.zeros((n, Hw.shape[1]), complex)
-        for o in range(1, lscf.max_order + 1):
-            idx = np.flatnonzero((order == o) & consistent)
-            if idx.size:
-                R, _, _, _ = lsfd(pole[idx], omega, Hw, quantity, lower, n_upper)
-                res[idx] = R.T
+        if not use_part:
+            consistent = sf.copy()
+            consistent[match[sf]] = True
+            vec = np.zeros((n, Hw.shape[1]), complex)
+            for o in range(1, lscf.max_order + 1):
+                idx = np.flatnonzero((order == o) & consistent)
+                if idx.size:
+                    R, _, _, _ = lsfd(pole[idx], omega, Hw, quantity, lower, n_upper)
+                    vec[idx] = R.T
         k = np.flatnonzero(sf)
-        mac[k] = _mac(res[k], res[match[k]])
+        mac[k] = _mac(vec[k], vec[match[k]])
         sv = np.where(sf, mac > opt.min_mac, False)
     status = np.select([sf & sz & sv, sf & sv, sf & sz, sf], [4, 3, 2, 1], 0)
     stable = np.flatnonzero(status >= CLUSTERED_STATUS)
     cluster = np.full(n, -1)
-    if stable.size >= 2:
-        X = np.column_stack([np.log(f[stable]) / opt.cluster_freq,
-                             np.log(z[stable]) / opt.cluster_damping])
-        labels = fcluster(linkage(X, method="average"), t=1.0, criterion="distance")
-        cluster[stable] = labels - 1
-    elif stable.size == 1:
-        cluster[stable] = 0
+    if stable.size:
+        cluster[stable] = _cluster(f[stable], z[stable], order[stable],
+                                   None if vec is None else vec[stable], opt)
     min_orders = opt.resolved_min_orders(lscf.max_order)
     clusters = []
     for cid in np.unique(cluster[cluster >= 0]):
@@ -349,6 +446,38 @@ def pick_poles(
                                   f"(of orders {orders[0]}-{lscf.max_order})"),
         ))
     accepted = [c for c in clusters if c["accepted"]]
+    if accepted and opt.evidence_alpha is not None:
+        # noise poles: no evidence in the data (likelihood-ratio test, fbslab.modal.evidence);
+        # at the LSCF poles, half the threshold (the refined poles are tested again in full)
+        lam = np.array([c["pole"] for c in accepted])
+        nu = n_upper if n_upper_significance is None else n_upper_significance
+        kept, ev, thr = drop_unevident(lam, 2 * np.pi * search_freq, search_H, quantity, lower,
+                                       nu, alpha=opt.evidence_alpha,
+                                       factor=PICKER_EVIDENCE_FACTOR)
+        for c, e_r, ok in zip(accepted, ev, kept):
+            c["evidence"] = float(e_r)
+            if not ok:
+                c["accepted"] = False
+                c["reason"] = (f"no evidence in the data: {e_r:.3g} < {thr:.3g} noise "
+                               "variances (likelihood-ratio test): a noise pole")
+        accepted = [c for c in accepted if c["accepted"]]
+        # coincident clusters (a repeated root seen by orthogonal participation vectors, or a
+        # mode whose poles split into two clusters): one pole; the residues of the pole carry
+        # the multiplicity (fbslab.modal.fit.split_repeated)
+        for c in sorted(accepted, key=lambda c: -c["evidence"]):
+            if not c["accepted"]:
+                continue
+            for d in accepted:
+                if d is c or not d["accepted"]:
+                    continue
+                zmax = max(c["damping_ratio"], d["damping_ratio"])
+                if abs(c["pole"] - d["pole"]) < COINCIDENT * zmax * abs(c["pole"]):
+                    c["coincident"] = c.get("coincident", 0) + 1
+                    d["accepted"] = False
+                    d["reason"] = (f"coincides with the pole at {c['frequency_hz']:.6g} Hz "
+                                   "(within a fraction of its bandwidth): one pole, its "
+                                   "multiplicity read from the residues")
+        accepted = [c for c in accepted if c["accepted"]]
     if accepted and opt.min_significance is not None:
         # ghost poles (a pole nearly cancelled by a zero, e.g. a subsystem pole left in a
         # coupled prediction by the error of the fitted subsystem models) are stable but

@@ -7,7 +7,14 @@ Equation of motion (the paper's eq. 19): ``M q'' + C q' + K q = f``. The recepta
   requested input columns only, chunked over lines to bound memory;
 * ``method="modal"``: state-space modal superposition (exact for non-proportional damping),
   ``H = sum_r psi_r l_r / (i omega - lambda_r)`` with right eigenvectors ``psi`` and the rows
-  ``l`` of the inverse eigenvector matrix, plus the rigid-body term ``-Phi_rb Phi_rb^T / omega^2``.
+  ``l`` of the inverse eigenvector matrix, plus the rigid-body term ``-Phi_rb Phi_rb^T / omega^2``;
+  the eigenproblem is solved in mass-normalised, frequency-scaled state coordinates
+  (:meth:`LumpedModel.modes`), whose eigenvector basis is well conditioned.
+
+Near 0 Hz a model with a rigid-body mode has a nearly singular ``K - omega^2 M`` (condition
+number ~ ``||K|| / (omega^2 m)``): there the direct solve is the less accurate of the two (1e-10
+at 1 Hz on the reducer, against 1e-13 for the modal sum, whose rigid-body term is exact).
+Models are immutable (read-only matrices), so the cached modes never go stale.
 
 Rigid-body modes (``K phi = C phi = 0``) make the state matrix defective (a Jordan block at
 ``lambda = 0``); they are split off exactly by projecting onto the mass-orthogonal complement
@@ -23,30 +30,21 @@ from typing import Any
 import numpy as np
 import scipy.linalg as sla
 
+from .._util import CHUNK_BYTES, chunk_lines, pole_damping, pole_frequency_hz
+from .._util import label_tuple as _labels
+from .._util import validate_freq as _validate_freq
 from ..errors import LabelError, ValidationError
-from ..frf import FRF, QUANTITIES, _labels, _validate_freq
+from ..frf import FRF, QUANTITIES
 
-__all__ = ["LumpedModel", "Modes", "chunk_lines", "pole_frequency_hz", "pole_damping"]
-
-def pole_frequency_hz(poles: np.ndarray) -> np.ndarray:
-    """Undamped natural frequencies ``|lambda| / 2 pi`` in Hz of poles ``lambda`` (rad/s)."""
-    return np.abs(poles) / (2 * np.pi)
+# chunk_lines, CHUNK_BYTES and the pole conversions live in fbslab._util; re-exported here.
+__all__ = ["LumpedModel", "Modes", "chunk_lines", "pole_frequency_hz", "pole_damping",
+           "CHUNK_BYTES"]
 
 
-def pole_damping(poles: np.ndarray) -> np.ndarray:
-    """Damping ratios ``-Re(lambda) / |lambda|`` of poles ``lambda`` (rad/s)."""
-    poles = np.asarray(poles)
-    return -poles.real / np.abs(poles)
-
-
-#: Memory budget (bytes) of one chunk of frequency lines in the batched syntheses.
-CHUNK_BYTES = 256 * 2**20
-
-
-def chunk_lines(n_freq: int, bytes_per_line: int, budget: int = CHUNK_BYTES) -> list[slice]:
-    """Slices of frequency lines such that each chunk stays under ``budget`` bytes."""
-    step = max(1, int(budget // max(bytes_per_line, 1)))
-    return [slice(k, min(k + step, n_freq)) for k in range(0, n_freq, step)]
+def _frozen(arr: np.ndarray) -> np.ndarray:
+    """``arr`` flagged read-only (it owns its data: a private copy)."""
+    arr.setflags(write=False)
+    return arr
 
 
 def _square(name: str, a: Any, n: int) -> np.ndarray:
@@ -121,6 +119,11 @@ class Modes:
 class LumpedModel:
     """A lumped M, C, K model with labelled DOFs.
 
+    A model is immutable: ``M``, ``K`` and ``C`` are private copies of the arguments, returned
+    as read-only views (``model.K[0, 0] *= 2`` raises ``ValueError``), so the cached modes can
+    never go stale. A changed model is a new one: :meth:`with_matrices`, :meth:`with_element`,
+    :meth:`renamed`.
+
     Parameters
     ----------
     labels : sequence of str, length n
@@ -151,9 +154,9 @@ class LumpedModel:
         n = len(self.labels)
         if n == 0:
             raise ValidationError(f"{name}: a model needs at least one DOF")
-        self.M = _square(f"{name}: M", M, n)
-        self.K = _square(f"{name}: K", K, n)
-        self.C = np.zeros((n, n)) if C is None else _square(f"{name}: C", C, n)
+        self._M = _frozen(_square(f"{name}: M", M, n))
+        self._K = _frozen(_square(f"{name}: K", K, n))
+        self._C = _frozen(np.zeros((n, n)) if C is None else _square(f"{name}: C", C, n))
         self.name = name
         self.info = dict(info or {})
         self._index = {lab: k for k, lab in enumerate(self.labels)}
@@ -164,9 +167,24 @@ class LumpedModel:
             if target not in self._index:
                 raise LabelError(f"{name}: alias {alias!r} points to unknown DOF {target!r}")
             self.aliases[alias] = target
-        self._modes: Modes | None = None
+        self._modes: Modes | None = None  # safe: the matrices are read-only
 
     # ----------------------------------------------------------------- basics
+    @property
+    def M(self) -> np.ndarray:
+        """Mass matrix (kg, kg m^2), shape (n, n), read-only."""
+        return self._M.view()
+
+    @property
+    def K(self) -> np.ndarray:
+        """Stiffness matrix (N/m, N m/rad), shape (n, n), read-only."""
+        return self._K.view()
+
+    @property
+    def C(self) -> np.ndarray:
+        """Viscous damping matrix (N s/m, N m s/rad), shape (n, n), read-only."""
+        return self._C.view()
+
     @property
     def n_dof(self) -> int:
         return len(self.labels)
@@ -203,6 +221,21 @@ class LumpedModel:
                            name=name or self.name,
                            aliases={rn(a): rn(t) for a, t in self.aliases.items()}, info=self.info)
 
+    def with_matrices(self, M: Any | None = None, K: Any | None = None, C: Any | None = None,
+                      name: str | None = None) -> LumpedModel:
+        """A new model with some matrices replaced (same labels, aliases and info); its modes
+        are computed afresh.
+
+        Parameters
+        ----------
+        M, K, C : array_like, shape (n, n), optional
+            Replacements (units as in the constructor); the current matrix where omitted.
+        name : str, optional
+        """
+        return LumpedModel(self.labels, self._M if M is None else M, self._K if K is None else K,
+                           self._C if C is None else C, name=name or self.name,
+                           aliases=self.aliases, info=self.info)
+
     def with_element(
         self,
         dofs: Sequence[str],
@@ -214,7 +247,7 @@ class LumpedModel:
         or the mesh stiffness ``k_m v v^T``)."""
         idx = self.index(dofs)
         n = len(idx)
-        mats = {"K": self.K.copy(), "C": self.C.copy(), "M": self.M.copy()}
+        mats = {"K": self._K.copy(), "C": self._C.copy(), "M": self._M.copy()}
         for key, e in (("K", K), ("C", C), ("M", M)):
             if e is None:
                 continue
@@ -258,31 +291,58 @@ class LumpedModel:
         return np.sqrt(np.clip(w2, 0.0, None)) / (2 * np.pi), phi
 
     def modes(self) -> Modes:
-        """Complex modes of the elastic part and the rigid-body shapes (cached)."""
+        """Complex modes of the elastic part and the rigid-body shapes (cached: the model is
+        immutable).
+
+        The elastic part ``(M_e, C_e, K_e)`` (projected off the rigid-body shapes) is
+        mass-normalised with the Cholesky factor ``M_e = L L^T`` and the state is scaled,
+        ``z = [L^T q; L^T q' / s]`` with ``s`` the geometric mean of the extreme undamped
+        frequencies (rad/s), so that both blocks of the state matrix
+        ``[[0, s I], [-K~ / s, -C~]]`` (``K~ = L^-1 K_e L^-T``, likewise ``C~``) have the same
+        scale. Its eigenvector basis is then well conditioned (about 20 against 1e6 for the
+        unscaled ``[[0, I], [-M^-1 K, -M^-1 C]]`` on the reducer), which makes the modal
+        synthesis accurate to a few ``eps`` times the FRF's own condition number (tested).
+        The eigenvalues are those of the unscaled problem (a similarity).
+        """
         if self._modes is not None:
             return self._modes
         n = self.n_dof
         phi_rb = self.rigid_body_modes()
         if phi_rb.shape[1]:
             # Basis of the mass-orthogonal complement of the rigid-body shapes.
-            T = sla.null_space((self.M @ phi_rb).T)
+            T = sla.null_space((self._M @ phi_rb).T)
         else:
             T = np.eye(n)
-        Me, Ce, Ke = (T.T @ X @ T for X in (self.M, self.C, self.K))
+        Me, Ce, Ke = (T.T @ X @ T for X in (self._M, self._C, self._K))
         ne = T.shape[1]
-        try:
-            Minv = np.linalg.inv(Me)
-        except np.linalg.LinAlgError:
-            raise ValidationError(f"{self.name}: singular mass matrix, no modal synthesis") from None
         if ne:
-            S = np.block([[np.zeros((ne, ne)), np.eye(ne)], [-Minv @ Ke, -Minv @ Ce]])
+            try:
+                Lc = np.linalg.cholesky(0.5 * (Me + Me.T))
+            except np.linalg.LinAlgError:
+                raise ValidationError(
+                    f"{self.name}: mass matrix not positive definite (a DOF without mass?), "
+                    "no modal synthesis") from None
+
+            def congruence(X: np.ndarray) -> np.ndarray:  # L^-1 X L^-T, symmetrised
+                Y = sla.solve_triangular(Lc, sla.solve_triangular(Lc, X, lower=True).T,
+                                         lower=True)
+                return 0.5 * (Y + Y.T)
+
+            Kt, Ct = congruence(Ke), congruence(Ce)
+            w2 = np.abs(np.linalg.eigvalsh(Kt))
+            w2_max = max(float(w2.max()), 1e-300)
+            s = (max(float(w2.min()), 1e-12 * w2_max) * w2_max) ** 0.25
+            S = np.block([[np.zeros((ne, ne)), s * np.eye(ne)], [-Kt / s, -Ct]])
             lam, V = sla.eig(S)
             order = np.lexsort((lam.imag, np.abs(lam)))
             lam, V = lam[order], V[:, order]
-            psi = V[:ne] / np.linalg.norm(V[:ne], axis=0)
+            psi = sla.solve_triangular(Lc.T, V[:ne], lower=False)  # back to q = L^-T (L^T q)
+            psi = psi / np.linalg.norm(psi, axis=0)
             # V^-1 = G^-1 V^T A with A = [[C, M], [M, 0]] and G = V^T A V (complex symmetric,
             # diagonal but for repeated poles); A [0; M^-1 f] = [f; 0], hence the exact
-            # left factor G^-1 psi^T, with no inverse of the eigenvector matrix.
+            # left factor G^-1 psi^T, with no inverse of the eigenvector matrix (the symmetric
+            # linearisation of the quadratic eigenproblem: Tisseur & Meerbergen, SIAM Rev. 43
+            # (2001) 235-286).
             G = psi.T @ Ce @ psi + (psi.T @ Me @ psi) * (lam[:, None] + lam[None, :])
             right = T @ psi
             left = np.linalg.solve(G, psi.T) @ T.T
@@ -290,6 +350,8 @@ class LumpedModel:
             lam = np.zeros(0, complex)
             right = np.zeros((n, 0), complex)
             left = np.zeros((0, n), complex)
+        for arr in (lam, right, left, phi_rb):
+            arr.setflags(write=False)
         self._modes = Modes(lam, right, left, phi_rb, self.labels)
         return self._modes
 
@@ -333,8 +395,9 @@ class LumpedModel:
             raise ValidationError(f"method: unknown {method!r} (direct or modal)")
         if QUANTITIES[quantity]:
             H = H * ((2j * np.pi * f) ** QUANTITIES[quantity])[:, None, None]
+        # H is fresh: adopted without a copy (a full-size synthesis would need twice the memory)
         return FRF(f, H, outs, ins, quantity, {"source": "exact", "model": self.name,
-                                                "method": method})
+                                                "method": method}, copy=False)
 
     def _check_zero_line(self, omega: np.ndarray) -> None:
         if omega[0] == 0.0 and self.rigid_body_modes().shape[1]:

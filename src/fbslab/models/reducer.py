@@ -273,6 +273,14 @@ def subsystems(params: Mapping[str, Any] | None = None,
 
     The subsystems do not depend on the coupling model (the coupling's inertia is always split
     between them); ``coupling`` is only validated, for symmetry with :func:`interface`.
+
+    Examples
+    --------
+    >>> A, B = subsystems()
+    >>> len(A.labels), len(B.labels)
+    (8, 8)
+    >>> A.labels[-1], B.labels[-1]   # the coupling halves, joined by :func:`interface`
+    ('A.theta22', 'B.theta31')
     """
     _check_coupling(coupling)
     params = load_parameters() if params is None else params
@@ -346,6 +354,11 @@ def full_model(params: Mapping[str, Any] | None = None, coupling: str = "rigid")
 
     With the rigid coupling the two coupling halves are one DOF ``A.theta22`` of inertia ``I_c``
     (``B.theta31`` is an alias of it): 15 DOFs. With the elastic couplings: 16 DOFs.
+
+    Examples
+    --------
+    >>> len(full_model(coupling="rigid").labels), len(full_model(coupling="kramer").labels)
+    (15, 16)
     """
     _check_coupling(coupling)
     params = load_parameters() if params is None else params

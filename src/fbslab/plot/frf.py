@@ -17,6 +17,7 @@ disagreement as a line leaving it. Colours follow :data:`PALETTE` in order.
 
 from __future__ import annotations
 
+import re
 import textwrap
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -60,6 +61,11 @@ STYLE: dict[str, Any] = {
 }
 #: Default figure width (inches) of one panel column and heights of magnitude/phase rows.
 PANEL_WIDTH, MAG_HEIGHT, PHASE_HEIGHT = 6.4, 3.1, 1.5
+#: Widest default figure (inches): wider rows of panels share it (a report page is about
+#: 10-11 in wide at 130 dpi; a 19 in figure is shrunk to illegibility in a Markdown viewer).
+MAX_WIDTH = 11.0
+#: Font size of the figure-level legend (points).
+LEGEND_FONTSIZE = 9
 
 
 @dataclass(frozen=True)
@@ -78,6 +84,12 @@ class Curve:
         matplotlib line keywords (``color``, ``ls``, ``lw``, ...).
     unit : str
         Unit of ``values`` (for the axis label), e.g. ``"m/N"``.
+    phase : {"auto", "line", "dots"}
+        How the phase is drawn. ``"line"``: a line, broken at each +-180 deg wrap (no vertical
+        strokes). ``"dots"``: small dots, only at the lines whose magnitude is above three times
+        the noise floor (:func:`noise_floor`), where the phase error is below about 14 deg.
+        ``"auto"``: dots for a noisy curve (noise floor above 1e-3 of the median magnitude),
+        a line otherwise.
     """
 
     freq: np.ndarray
@@ -85,6 +97,7 @@ class Curve:
     label: str
     style: Mapping[str, Any] = field(default_factory=dict)
     unit: str = ""
+    phase: str = "auto"
 
     def __post_init__(self) -> None:
         f = np.asarray(self.freq, dtype=float).ravel()
@@ -94,6 +107,9 @@ class Curve:
         object.__setattr__(self, "freq", f)
         object.__setattr__(self, "values", v)
         object.__setattr__(self, "style", dict(self.style))
+        if self.phase not in ("auto", "line", "dots"):
+            raise ValidationError(f"curve {self.label!r}: phase {self.phase!r} is not auto, "
+                                  "line or dots")
 
     @classmethod
     def from_frf(cls, frf: FRF, output: str, input: str, label: str | None = None,
@@ -105,8 +121,14 @@ class Curve:
                    frf_unit(output, input, frf.quantity))
 
 
+_UFF_DOF = re.compile(r"^\d+[+-](X|Y|Z|RX|RY|RZ)$")
+
+
 def _dof_kind(label: str) -> str:
     """``"rot"`` for a rotation label (``theta...``, ``rx/ry/rz``), ``"tr"`` for ``x/y/z``."""
+    m = _UFF_DOF.match(label)
+    if m:  # universal-file label NODE+DIR: X Y Z translations, RX RY RZ rotations
+        return "rot" if m.group(1).startswith("R") else "tr"
     name = label.rsplit(".", 1)[-1].lower()
     if name.startswith(("theta", "rot", "phi", "psi")) or (len(name) >= 2 and name[0] == "r"
                                                           and name[1] in "xyz"):
@@ -120,7 +142,8 @@ def frf_unit(output: str, input: str, quantity: str = "receptance") -> str:
     """SI unit of an FRF entry from its DOF labels, e.g. ``"m/N"``, ``"rad/(N m)"``.
 
     Labels ending in ``theta...`` (or ``rx``, ``ry``, ``rz``) are rotations, ``x``, ``y``, ``z``
-    translations; anything else gives ``"unit"``.
+    translations, and so are universal-file labels ``103+Z`` / ``7-RX``; anything else gives
+    ``"unit"``.
     """
     ko, ki = _dof_kind(output), _dof_kind(input)
     if "?" in (ko, ki):
@@ -145,6 +168,41 @@ def magnitude(values: Any, scale: str = "db") -> np.ndarray:
     if scale == "log":
         return a
     raise ValidationError(f"scale: unknown {scale!r} (db or log)")
+
+
+#: A curve is noisy (phase drawn as dots above the floor) when its noise floor exceeds this
+#: fraction of its median magnitude; exact FRFs on fbslab's grids sit near 1e-4 and below.
+NOISY_FRACTION = 1e-3
+
+
+def noise_floor(values: Any) -> float:
+    """Estimated standard deviation of additive complex noise on an FRF (same unit).
+
+    From the second difference ``r_k = H_k - (H_(k-1) + H_(k+1)) / 2``: for a smooth FRF plus
+    white complex noise of variance s^2 per line, ``r_k`` is noise of variance ``1.5 s^2``,
+    whose modulus is Rayleigh distributed with median ``s sqrt(1.5 ln 2)``; the median is
+    blind to the few lines where the FRF itself curves (resonances). Returns 0 for fewer
+    than 3 lines.
+    """
+    v = np.asarray(values, complex).ravel()
+    if v.size < 3:
+        return 0.0
+    r = v[1:-1] - 0.5 * (v[:-2] + v[2:])
+    return float(np.median(np.abs(r)) / np.sqrt(1.5 * np.log(2.0)))
+
+
+def _phase_points(c: Curve) -> tuple[np.ndarray, np.ndarray, bool]:
+    """(freq, phase in deg, as_dots): dots above 3x the noise floor, or a line with NaN breaks
+    at every +-180 deg wrap."""
+    ph = np.angle(c.values, deg=True)
+    floor = noise_floor(c.values)
+    mag = np.abs(c.values)
+    noisy = floor > NOISY_FRACTION * float(np.median(mag)) if mag.size else False
+    if c.phase == "dots" or (c.phase == "auto" and noisy):
+        keep = mag > 3.0 * floor
+        return c.freq[keep], ph[keep], True
+    wraps = np.flatnonzero(np.abs(np.diff(ph)) > 180.0) + 1
+    return (np.insert(c.freq, wraps, np.nan), np.insert(ph, wraps, np.nan), False)
 
 
 def _styled(curves: Sequence[Curve]) -> list[tuple[Curve, dict[str, Any]]]:
@@ -189,7 +247,13 @@ def plot_frf(curves: Sequence[Curve], ax_mag: Any, ax_phase: Any | None = None, 
     for c, st in styled:
         ax_mag.plot(c.freq, magnitude(c.values, scale), label=c.label, **st)
         if ax_phase is not None:
-            ax_phase.plot(c.freq, np.angle(c.values, deg=True), **st)
+            f, ph, dots = _phase_points(c)
+            if dots:
+                keys = ("color", "c", "alpha", "zorder")
+                ax_phase.plot(f, ph, ls="none", marker=".", ms=2.2, mew=0,
+                              **{k: v for k, v in st.items() if k in keys})
+            else:
+                ax_phase.plot(f, ph, **st)
     if scale == "log":
         ax_mag.set_yscale("log")
     ax_mag.set_ylabel(_ylabel(curves, scale, unit))
@@ -335,8 +399,9 @@ def frf_figure(
     rows_per = 2 if phase else 1
     hr = ([MAG_HEIGHT, PHASE_HEIGHT] if phase else [MAG_HEIGHT]) * nrows
     with rc_context(STYLE):
-        fig = Figure(figsize=figsize or (PANEL_WIDTH * ncols, sum(hr) + (0.5 if suptitle else 0)
-                                         + (0.3 if note else 0)), layout="constrained")
+        height = sum(hr) + (0.5 if suptitle else 0) + (0.3 if note else 0)
+        fig = Figure(figsize=figsize or (min(PANEL_WIDTH * ncols, MAX_WIDTH), height),
+                     layout="constrained")
         gs = fig.add_gridspec(rows_per * nrows, ncols, height_ratios=hr)
         for p, curves in enumerate(panels):
             r, c = divmod(p, ncols)
@@ -352,17 +417,33 @@ def frf_figure(
                 add_zoom_inset(ax_m, curves, band, scale=scale, bounds=inset_bounds)
         if suptitle:
             fig.suptitle(suptitle)
-        if note:  # wrapped to the figure's width (about 19 characters per inch at 7 pt)
-            note = textwrap.fill(note, width=int(19 * fig.get_figwidth()))
+        if note:  # wrapped to the figure's width (about 16 characters per inch at 8 pt)
+            note = textwrap.fill(note, width=int(16 * fig.get_figwidth()))
         if legend == "figure":  # the note, if any, is the legend's title
-            leg = fig.legend(handles, labels, loc="outside lower center",
-                             ncol=min(len(labels), 3 if ncols == 1 else 5), framealpha=0.9,
-                             title=note, title_fontsize=7)
-            if note:
-                leg.get_title().set_color("0.3")
+            _figure_legend(fig, handles, labels, min(len(labels), 3 if ncols == 1 else 5), note)
         elif note:  # a figure-level x label: constrained layout keeps room for it
             fig.supxlabel(note, fontsize=7, color="0.3")
     return fig
+
+
+def _figure_legend(fig: Any, handles: list, labels: list, ncol: int, note: str | None) -> Any:
+    """One legend under the panels, with as many columns as fit the figure's width (measured
+    with the Agg renderer): long labels wrap onto more rows instead of leaving the figure."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    canvas = fig.canvas if isinstance(fig.canvas, FigureCanvasAgg) else FigureCanvasAgg(fig)
+    renderer = canvas.get_renderer()
+    while True:
+        leg = fig.legend(handles, labels, loc="outside lower center", ncol=ncol,
+                         framealpha=0.9, title=note, title_fontsize=LEGEND_FONTSIZE - 1,
+                         fontsize=LEGEND_FONTSIZE)
+        if ncol == 1 or leg.get_window_extent(renderer).width <= 0.98 * fig.bbox.width:
+            break
+        leg.remove()
+        ncol -= 1
+    if note:
+        leg.get_title().set_color("0.3")
+    return leg
 
 
 def save_figure(fig: Any, path: str | Path, *, dpi: int | None = None) -> Path:

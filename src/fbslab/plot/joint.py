@@ -5,7 +5,8 @@ One column per DOF pair (the diagonal of a full joint matrix). Top: the stiffnes
 damping part ``Im Z_J / omega`` (the viscous damping ``c`` for ``Z_J = k + i omega c``), on a
 linear axis clipped to the central lines so that noise-dominated lines do not hide the fit.
 Markers are the direct line-by-line estimates (coloured: used by the fit, grey: outside the
-reliable lines); the solid line is the identified model, dotted the direct fit, and the wide
+reliable lines; triangles on an axis edge stand for the points beyond it, with their
+count); the solid line is the identified model, dashed the direct fit, and the wide
 grey band the truth when given.
 
 >>> fig = joint_figure(est, truth=reducer.interface(coupling="kramer")[1])   # doctest: +SKIP
@@ -67,6 +68,21 @@ def _diag(x: np.ndarray, full: bool) -> np.ndarray:
     return np.diag(x) if full else x
 
 
+
+def _mark_clipped(ax, f: np.ndarray, y: np.ndarray) -> None:
+    """Mark the points outside the axis' y-limits as small triangles on its edges (pointing
+    out) with their count, instead of dropping them silently."""
+    lo, hi = ax.get_ylim()
+    for mask, edge, marker, where in ((y > hi, hi, "^", "above"), (y < lo, lo, "v", "below")):
+        if mask.any():
+            ax.plot(f[mask], np.full(int(mask.sum()), edge), marker, ms=3.5, color="0.35",
+                    clip_on=False, zorder=5, ls="none")
+            ax.annotate(f"{int(mask.sum())} points {where} the axis",
+                        (0.99, 0.93 if where == "above" else 0.07), xycoords="axes fraction",
+                        ha="right", va="top" if where == "above" else "bottom", fontsize=7,
+                        color="0.25", zorder=6,
+                        bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": "0.7", "alpha": 0.9})
+
 def joint_figure(est: Any, truth: Any = None, *, title: str | None = None,
                  figsize: tuple[float, float] | None = None):
     """Figure of an identified joint (module docstring).
@@ -121,9 +137,11 @@ def joint_figure(est: Any, truth: Any = None, *, title: str | None = None,
             top.plot(f[sel_x], re[sel_x], ".", ms=2, color="0.75", label="direct, not used")
             top.plot(f[sel_u], re[sel_u], ".", ms=2.5, color=PALETTE[0],
                      label=f"direct ({est.direct_method}), per line")
-            top.plot(f, Zdir[:, k].real, ":", color=PALETTE[2], lw=1.3, label="direct fit")
             top.plot(f, Zfit[:, k].real, "-", color=PALETTE[1], lw=1.5,
                      label=f"identified ({est.method})")
+            # drawn over the identified line (they often coincide): dashes let both show
+            top.plot(f, Zdir[:, k].real, ls=(0, (4, 3)), color=PALETTE[2], lw=1.4, zorder=4,
+                     label="direct fit")
             if logy:
                 top.set_yscale("log")
             vals = np.concatenate([re[sel_u], Zfit[:, k].real])
@@ -131,16 +149,24 @@ def joint_figure(est: Any, truth: Any = None, *, title: str | None = None,
                 lo, hi = np.percentile(vals, [2, 98])
                 pad = 0.2 * (hi - lo + abs(hi) * 1e-3)
                 top.set_ylim(lo - pad, hi + pad)
+                _mark_clipped(top, f[sel_u], re[sel_u])
             elif vals.size:
                 good = vals[vals > 0]
                 lo, hi = np.percentile(good, [1, 99])
                 top.set_ylim(lo / 3, hi * 3)
             kk = _diag(est.values["k"], est.full)[k]
             ks = _diag(est.std["k"], est.full)[k]
-            head = f"{a} = {b}\nk = {kk:.5g} ± {ks:.2g} {ku}"
+            ident = getattr(est, "identifiable", None)
+            if ident is not None and not bool(ident[k]):
+                head = f"{a} = {b}: k NOT IDENTIFIABLE\n(k = {kk:.3g}; see JOINT.json reason)"
+            else:
+                head = f"{a} = {b}\nk = {kk:.5g} ± {ks:.2g} {ku}"
             if tv is not None:
                 head += f" (true {tv['k'][k]:.5g})"
-            top.set_title(head)
+            if ident is not None and not bool(ident[k]):
+                top.set_title(head, color="tab:red")
+            else:
+                top.set_title(head)
             top.set_ylabel(f"Re $Z_J$ [{ku}]")
             # ---- bottom: Im Z_J / omega
             if tv is not None:
@@ -149,8 +175,8 @@ def joint_figure(est: Any, truth: Any = None, *, title: str | None = None,
             fin = np.isfinite(im_w)
             bot.plot(f[fin & ~used[:, k]], im_w[fin & ~used[:, k]], ".", ms=2, color="0.75")
             bot.plot(f[fin & used[:, k]], im_w[fin & used[:, k]], ".", ms=2.5, color=PALETTE[0])
-            bot.plot(f, Zdir[:, k].imag / w, ":", color=PALETTE[2], lw=1.3)
             bot.plot(f, Zfit[:, k].imag / w, "-", color=PALETTE[1], lw=1.5)
+            bot.plot(f, Zdir[:, k].imag / w, ls=(0, (4, 3)), color=PALETTE[2], lw=1.4, zorder=4)
             core = im_w[fin & used[:, k]]
             ref = np.concatenate([Zfit[:, k].imag / w, Zdir[:, k].imag / w]
                                  + ([np.atleast_1d(tv["c"][k])] if tv is not None and "c" in tv
@@ -160,6 +186,7 @@ def joint_figure(est: Any, truth: Any = None, *, title: str | None = None,
                 lo, hi = min(lo, ref.min()), max(hi, ref.max())
                 pad = 0.25 * (hi - lo) + 1e-3 * abs(hi)
                 bot.set_ylim(lo - pad, hi + pad)
+                _mark_clipped(bot, f[fin & used[:, k]], core)
             if "c" in est.values:
                 cc = _diag(est.values["c"], est.full)[k]
                 cs = _diag(est.std["c"], est.full)[k]

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["plot_stabilisation"]
+__all__ = ["plot_stabilisation", "label_positions"]
 
 # status code -> (label, marker, colour, size, filled)
 _STYLE = {
@@ -21,6 +21,46 @@ _STYLE = {
     3: ("stable frequency + shape", "^", "tab:purple", 22, False),
     4: ("stable (frequency, damping, shape)", "+", "tab:green", 55, True),
 }
+
+
+#: Smallest distance between two mode labels, as a fraction of the axis width (a rotated
+#: two-line label at 7 pt is about 0.03 of the 10-inch chart wide, with some air).
+LABEL_GAP = 0.036
+
+
+def label_positions(f: np.ndarray, x0: float, x1: float, gap: float = LABEL_GAP) -> np.ndarray:
+    """Label positions (data units) near ``f`` with at least ``gap * (x1 - x0)`` between
+    neighbours, inside ``[x0, x1]`` as far as they fit (order kept).
+
+    The sorted positions are pushed right from the left neighbour, then the whole run that
+    overflows the right edge is pushed back left, then every run of touching labels is
+    centred on its modes; the least-squares placement of ordered points with a minimum gap.
+    """
+    if f.size == 0:
+        return f
+    order = np.argsort(f)
+    d = gap * (x1 - x0)
+    x = f[order].astype(float)
+    # isotonic-style placement: minimise sum (p - x)^2 subject to p_{k+1} - p_k >= d:
+    # with q_k = p_k - k d the constraint is q nondecreasing (pool adjacent violators)
+    y = x - d * np.arange(x.size)
+    blocks: list[list[float]] = []  # [mean, weight]
+    for v in y:  # labels (few), not lines
+        blocks.append([float(v), 1.0])
+        while len(blocks) > 1 and blocks[-2][0] > blocks[-1][0]:
+            m2, w2 = blocks.pop()
+            m1, w1 = blocks.pop()
+            blocks.append([(m1 * w1 + m2 * w2) / (w1 + w2), w1 + w2])
+    q = np.concatenate([np.full(int(w), m) for m, w in blocks])
+    p = q + d * np.arange(x.size)
+    lo, hi = x0 + 0.5 * d, x1 - 0.5 * d
+    if p[-1] > hi:
+        p = p - (p[-1] - hi)
+    if p[0] < lo:
+        p = p + (lo - p[0])
+    out = np.empty_like(p)
+    out[order] = p
+    return out
 
 
 def plot_stabilisation(result: Any, ax: Any | None = None, title: str | None = None):
@@ -74,13 +114,19 @@ def plot_stabilisation(result: Any, ax: Any | None = None, title: str | None = N
     else:
         marks = [(c.frequency_hz, c.damping_ratio) for c in stab.picked_clusters]
         what = "picked mode (cluster median)"
-    for k, (fk, zk) in enumerate(marks):
+    x0, x1 = float(stab.freq[0]), float(stab.freq[-1])
+    for k, (fk, _) in enumerate(marks):
         ax.axvline(fk, color="tab:red", ls="--", lw=1.0, zorder=2,
                    label=what if k == 0 else None)
-        ax.annotate(f"{fk:.5g} Hz\n\u03b6={100 * zk:.3g}%",
-                    (fk, stab.max_order + 0.5), xytext=(2, 0),
-                    textcoords="offset points", fontsize=7, color="tab:red", rotation=90,
-                    va="bottom", ha="left", annotation_clip=False)
+    # labels above the chart, pushed apart so that they never overlap (leader lines to the
+    # modes): at least LABEL_GAP of the axis width between neighbours
+    pos = label_positions(np.array([m[0] for m in marks], float), x0, x1)
+    for (fk, zk), xl in zip(marks, pos):
+        ax.annotate(f"{fk:.5g} Hz\n\u03b6={100 * zk:.3g}%", (fk, stab.max_order + 1),
+                    xytext=(xl, stab.max_order + 1 + 0.06 * (stab.max_order + 1)),
+                    textcoords="data", fontsize=7, color="tab:red", rotation=90,
+                    va="bottom", ha="center", annotation_clip=False,
+                    arrowprops={"arrowstyle": "-", "color": "tab:red", "lw": 0.5})
     ax.set_xlim(stab.freq[0], stab.freq[-1])
     ax.set_ylim(0, stab.max_order + 1)
     ax.set_xlabel("Frequency [Hz]")
@@ -99,5 +145,5 @@ def plot_stabilisation(result: Any, ax: Any | None = None, title: str | None = N
               fontsize=7, frameon=False)
     n_picked = len(stab.picked)
     ax.set_title(title or f"Stabilisation chart: {n_picked} mode(s) picked, "
-                 f"clusters need >= {stab.min_orders} orders", fontsize=10, pad=40)
+                 f"clusters need >= {stab.min_orders} orders", fontsize=10, pad=62)
     return ax

@@ -1,0 +1,190 @@
+"""Statistical evidence of each mode in the data, in units of the noise (a likelihood-ratio
+test), and the noise level itself.
+
+For mode r of a pole-residue model (all poles, residual terms, fixed residual poles; see
+:mod:`fbslab.modal.lsfd`) the drop of the residual sum of squares of FRF column c brought by
+its two real residue coefficients, divided by that column's noise variance, is under the null
+hypothesis "the mode is not in the data" a chi-square variable with 2 degrees of freedom per
+column (Seber & Lee, *Linear Regression Analysis*, 2nd ed., sec. 4.3, the extra sum of
+squares principle); summed over the columns::
+
+    E_r = sum_c (RSS_c(without r) - RSS_c) / sigma_c^2  ~  chi2(2 n_c)
+
+The pole itself was searched for (LSCF, refinement), which a Bonferroni correction over the
+``n_f`` candidate positions in the band and two more degrees of freedom for the pole cover:
+the mode is *evident* when ``E_r > chi2.isf(alpha / n_f, 2 n_c + 2)``. Pure complex Gaussian
+noise then gives no mode with probability about ``1 - alpha`` per candidate.
+
+``sigma_c^2`` is estimated robustly from the residual of the full model: for complex
+Gaussian noise ``|e|^2 / sigma^2`` is exponential with median ``ln 2``, and a least-squares
+fit of ``p`` real parameters to ``2 n_f`` real values leaves ``1 - p / (2 n_f)`` of the noise
+energy: ``sigma_c^2 = median_k |e_ck|^2 / ln 2 / (1 - p / (2 n_f))``. The median keeps a
+missed mode (a few lines of large residual) from inflating it.
+
+The drop of RSS without recomputing the fit: with the column-scaled real design ``X = Q R``
+and ``z = Q^T y``, the residual without the columns ``g`` grows by ``|| U_g^T z ||^2``,
+``U_g`` an orthonormal basis of the columns ``g`` of ``R^-T`` (as in
+:func:`fbslab.modal.lsfd._downdated_significance`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg as sla
+from scipy.stats import chi2
+
+from .lsfd import basis
+
+__all__ = ["evidence", "evidence_threshold", "noise_variance", "EVIDENCE_ALPHA"]
+
+#: False-alarm probability of the evidence test (per band, Bonferroni over its lines).
+EVIDENCE_ALPHA = 1e-3
+
+
+def evidence_threshold(n_lines: int, n_cols: int, alpha: float = EVIDENCE_ALPHA) -> float:
+    """``chi2.isf(alpha / n_lines, 2 n_cols + 2)`` (see the module docstring)."""
+    return float(chi2.isf(alpha / max(n_lines, 1), 2 * n_cols + 2))
+
+
+def noise_variance(e: np.ndarray, n_params: int) -> np.ndarray:
+    """Robust noise variance per column from a complex residual ``e`` (n_f, n_c)."""
+    n_f = e.shape[0]
+    shrink = max(1.0 - n_params / (2.0 * n_f), 0.05)
+    return np.median(np.abs(e) ** 2, axis=0) / np.log(2.0) / shrink
+
+
+def evidence(
+    poles: np.ndarray,
+    omega: np.ndarray,
+    Hw: np.ndarray,
+    quantity: str = "receptance",
+    lower: bool = True,
+    n_upper: int = 1,
+    fixed: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Evidence ``E_r`` of each mode (see the module docstring) and the noise variances.
+
+    Parameters
+    ----------
+    poles : ndarray, shape (m,)
+        The modes tested (rad/s, Im > 0).
+    omega : ndarray, shape (n_f,)
+        Lines in rad/s.
+    Hw : ndarray, shape (n_f, n_c)
+        FRF columns (any scaling: the test is per column, in units of its own noise).
+    quantity, lower, n_upper
+        Residual terms of the model.
+    fixed : ndarray, optional
+        Residual poles kept in every model, untested.
+
+    Returns
+    -------
+    E : ndarray, shape (m,)
+    sigma2 : ndarray, shape (n_c,)
+        Noise variance of each column (of ``Hw``).
+    """
+    poles = np.asarray(poles, complex)
+    fixed = np.zeros(0, complex) if fixed is None else np.asarray(fixed, complex)
+    m, M = poles.size, poles.size + fixed.size
+    G = basis(np.concatenate([poles, fixed]), omega, quantity, lower, n_upper)
+    n = Hw.shape[0]
+    P = np.concatenate([G.real, G.imag], axis=0)
+    sc = np.linalg.norm(P, axis=0)
+    sc[sc == 0] = 1.0
+    Q, R = np.linalg.qr(P / sc)
+    rhs = np.concatenate([Hw.real, Hw.imag], axis=0)
+    z = Q.T @ rhs
+    e = rhs - Q @ z
+    sigma2 = noise_variance(e[:n] + 1j * e[n:], P.shape[1])
+    sigma2 = np.where(sigma2 > 0, sigma2, np.finfo(float).tiny)
+    E = np.zeros(m)
+    # R^-T by triangular inversion: on an ill-conditioned design (nearly collinear poles) the
+    # marginal RSS drops it gives are inaccurate but small, which is all the test needs
+    d = np.abs(np.diag(R))
+    Rr = R + np.diag(np.where(d < 1e-14 * d.max(), 1e-14 * d.max(), 0.0))
+    W = sla.solve_triangular(Rr, np.eye(R.shape[0]), lower=False).T
+    for r in range(m):  # one 2-column projection per mode (not per line)
+        U = np.linalg.qr(W[:, [r, M + r]])[0]
+        E[r] = float(np.sum((U.T @ z) ** 2 / sigma2[None, :]))
+    return E, sigma2
+
+
+def solo_evidence(
+    poles: np.ndarray,
+    omega: np.ndarray,
+    Hw: np.ndarray,
+    sigma2: np.ndarray,
+    quantity: str = "receptance",
+    lower: bool = True,
+    n_upper: int = 1,
+) -> np.ndarray:
+    """Evidence of each pole alone with the residual terms (no other mode), vectorised.
+
+    ``sum_c ||P_r y_c||^2 / sigma_c^2`` with ``P_r`` the projector on the two basis columns
+    of pole r after the residual terms are projected out. A pole whose solo evidence is below
+    the threshold explains nothing even with the whole band to itself.
+
+    Returns
+    -------
+    ndarray, shape (m,)
+    """
+    poles = np.asarray(poles, complex)
+    Gm = basis(poles, omega, quantity, False, 0)  # (n, 2m)
+    Gr = basis(np.zeros(0, complex), omega, quantity, lower, n_upper)
+    Pm = np.concatenate([Gm.real, Gm.imag], axis=0)
+    Pm = Pm / np.linalg.norm(Pm, axis=0)
+    rhs = np.concatenate([Hw.real, Hw.imag], axis=0)
+    if Gr.shape[1]:
+        Pr = np.concatenate([Gr.real, Gr.imag], axis=0)
+        Qr = np.linalg.qr(Pr / np.linalg.norm(Pr, axis=0))[0]
+        Pm = Pm - Qr @ (Qr.T @ Pm)
+        rhs = rhs - Qr @ (Qr.T @ rhs)
+    m = poles.size
+    g = np.stack([Pm[:, :m], Pm[:, m:]], axis=-1)  # (2n, m, 2)
+    G2 = np.einsum("kma,kmb->mab", g, g)  # (m, 2, 2)
+    b = np.einsum("kma,kc->mac", g, rhs)  # (m, 2, n_c)
+    G2 = G2 + 1e-14 * np.trace(G2, axis1=1, axis2=2)[:, None, None] * np.eye(2)
+    x = np.linalg.solve(G2, b)
+    return np.einsum("mac,mac,c->m", b, x, 1.0 / sigma2)
+
+
+def drop_unevident(
+    poles: np.ndarray,
+    omega: np.ndarray,
+    Hw: np.ndarray,
+    quantity: str = "receptance",
+    lower: bool = True,
+    n_upper: int = 1,
+    fixed: np.ndarray | None = None,
+    alpha: float = EVIDENCE_ALPHA,
+    factor: float = 1.0,
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Backward elimination of the modes without evidence (the weakest first, then retest),
+    after the poles without :func:`solo_evidence` are dropped at once.
+
+    Returns
+    -------
+    keep : ndarray of bool, shape (m,)
+    E : ndarray, shape (m,)
+        Evidence in the final model (kept modes) or when eliminated (the others).
+    threshold : float
+        ``factor * evidence_threshold(n_f, n_c, alpha)``.
+    """
+    poles = np.asarray(poles, complex)
+    thr = factor * evidence_threshold(omega.size, Hw.shape[1], alpha)
+    keep = np.ones(poles.size, bool)
+    E = np.full(poles.size, np.nan)
+    if poles.size > 1:
+        # first the poles that explain nothing even alone (noise poles), all at once
+        _, s2 = evidence(poles, omega, Hw, quantity, lower, n_upper, fixed)
+        E = solo_evidence(poles, omega, Hw, s2, quantity, lower, n_upper)
+        keep = E >= thr
+    while keep.any():  # one round per eliminated mode
+        idx = np.flatnonzero(keep)
+        e_k, _ = evidence(poles[idx], omega, Hw, quantity, lower, n_upper, fixed)
+        E[idx] = e_k
+        k = int(np.argmin(e_k))
+        if e_k[k] >= thr:
+            break
+        keep[idx[k]] = False
+    return keep, E, thr

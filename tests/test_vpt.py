@@ -1,0 +1,355 @@
+"""Virtual point transformation (fbslab.vpt): exactness, consistency, refusals, decoupling."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from fbslab import vpt
+from fbslab.errors import ConfigError, ValidationError
+from fbslab.models import reducer
+from fbslab.virtual import RelativeRMSNoise, frequency_grid, measure
+from fbslab.vpt.geometry import Impact, Layout, Sensor, ring_layout
+from fbslab.vpt.transform import CHI_THRESHOLD, EPS
+
+FREQ = frequency_grid(100.0, 3500.0, 10.0)
+A_INPUTS = ["A.x2", "A.y2", "A.theta22", "A.theta11", "A.x1"]
+B_INPUTS = ["B.x3", "B.y3", "B.theta31", "B.theta42", "B.x4"]
+
+
+@pytest.fixture(scope="module")
+def setup():
+    return vpt.load_setup()
+
+
+@pytest.fixture(scope="module")
+def models():
+    params = reducer.load_parameters()
+    A, B = reducer.subsystems(params)
+    return params, A, B
+
+
+def _scaled_error(H: np.ndarray, ref: np.ndarray, outs, ins, length: float) -> float:
+    """Largest error over lines and entries, each entry made commensurate (rotations times a
+    length), relative to the largest scaled entry of the line."""
+    so = np.array([length if "theta" in o else 1.0 for o in outs])
+    si = np.array([length if "theta" in i else 1.0 for i in ins])
+    S = so[:, None] * si[None, :]
+    err = np.abs(H - ref) * S[None]
+    scale = (np.abs(ref) * S[None]).max(axis=(1, 2))
+    return float((err.max(axis=(1, 2)) / scale).max())
+
+
+def _tolerance(res, hub: str) -> float:
+    """Round-off bound of T_u H T_f^T: a few eps per term, times both condition numbers."""
+    red = res.reductions[hub]
+    n = red["sensor"].R.shape[0] + red["impact"].R.shape[0]
+    return 8.0 * n * EPS * red["sensor"].cond * red["impact"].cond
+
+
+# ------------------------------------------------------------------------- exactness
+@pytest.mark.parametrize("side", ["A", "B"])
+def test_noise_free_rigid_vpt_equals_direct(setup, models, side):
+    _, A, B = models
+    model, ins = (A, A_INPUTS) if side == "A" else (B, B_INPUTS)
+    res = vpt.measure_interface(model, FREQ, model.labels, ins, hubs=[setup.hubs[side]],
+                                layouts=[setup.layouts[side]], return_result=True)
+    assert res.frf.outputs == tuple(model.labels) and res.frf.inputs == tuple(ins)
+    ref = model.frf(FREQ, model.labels, ins).data
+    err = _scaled_error(res.frf.data, ref, model.labels, ins, setup.hubs[side].radius)
+    tol = _tolerance(res, side)
+    assert tol < 1e-10
+    assert err <= tol, (err, tol)
+    # consistent to round-off
+    for kind in ("sensor", "impact"):
+        c = res.consistency[side][kind]
+        assert c.eps_band <= res.thresholds[side][kind]
+        assert abs(c.rho_band - 1.0) < 1e-12
+
+
+def test_assembly_with_two_hubs_equals_direct(setup, models):
+    params, _, _ = models
+    full = reducer.full_model(params, "kramer")
+    dofs = ["A.theta22", "B.theta31", "A.x2", "B.x3"]
+    res = vpt.measure_interface(full, FREQ, dofs, dofs, hubs=[setup.hubs["A"], setup.hubs["B"]],
+                                layouts=[setup.layouts["A"], setup.layouts["B"]],
+                                return_result=True)
+    ref = full.frf(FREQ, dofs, dofs).data
+    tol = max(_tolerance(res, "A"), _tolerance(res, "B"))
+    assert _scaled_error(res.frf.data, ref, dofs, dofs, 0.04) <= tol
+
+
+def test_direct_blocks_match_virtual_measure(setup, models):
+    """Non-hub DOFs are measured as today: same noise, same seeding."""
+    _, A, _ = models
+    noise = RelativeRMSNoise(0.01)
+    errs = vpt.BenchErrors(noise=noise)
+    outs = ["A.x1", "A.theta11", "A.x2"]
+    ins = ["A.theta11", "A.x1", "A.theta22"]
+    H = vpt.measure_interface(A, FREQ, outs, ins, hubs=[setup.hubs["A"]],
+                              layouts=[setup.layouts["A"]], errors=errs, seed=5)
+    ref = measure(A, FREQ, ["A.x1", "A.theta11"], ["A.theta11", "A.x1"], noise=noise, seed=5)
+    np.testing.assert_array_equal(H.block(["A.x1", "A.theta11"], ["A.theta11", "A.x1"]), ref.data)
+    # the reconstructed entries are noisy (not the exact value)
+    ex = A.frf(FREQ, ["A.x2"], ["A.theta22"]).data
+    assert np.abs(H.block(["A.x2"], ["A.theta22"]) - ex).max() > 1e-4 * np.abs(ex).max()
+
+
+# ------------------------------------------------------------------------- consistency
+def _misplaced(layout: Layout, name: str, shift: np.ndarray) -> Layout:
+    sensors = tuple(dataclasses.replace(s, position=s.position + shift) if s.name == name else s
+                    for s in layout.sensors)
+    return Layout(sensors, layout.impacts, "misplaced")
+
+
+def _check_flagged(res, kind="sensor"):
+    """The hub-A indicator of ``kind`` flags the layout, by a clear margin."""
+    c, thr = res.consistency["A"][kind], res.thresholds["A"][kind]
+    if c.chi_band is None:  # noise-free: against the round-off floor
+        assert c.eps_band > 1e3 * thr, (c.eps_band, thr)
+    else:  # noisy: residual power against its noise expectation
+        assert c.chi_band > 4 * CHI_THRESHOLD, c.chi_band
+    assert not c.consistent(thr)
+    assert res.summary()["A"][kind]["consistent"] is False
+
+
+@pytest.mark.parametrize("noise", [None, 0.01])
+def test_consistency_sees_a_5mm_misplaced_sensor(setup, models, noise):
+    _, A, _ = models
+    hub, lay = setup.hubs["A"], setup.layouts["A"]
+    errs = vpt.BenchErrors(noise=None if noise is None else RelativeRMSNoise(noise))
+    kw = dict(hubs=[hub], layouts=[lay], errors=errs, seed=3, return_result=True)
+    good = vpt.measure_interface(A, FREQ, A.labels, A_INPUTS, **kw)
+    for kind in ("sensor", "impact"):
+        assert good.consistency["A"][kind].consistent(good.thresholds["A"][kind])
+    # S1 sits at 90 deg: 5 mm along x is a tangential misplacement, along y a radial one
+    for shift in ([5e-3, 0, 0], [0, -5e-3, 0]):
+        bad = vpt.measure_interface(A, FREQ, A.labels, A_INPUTS,
+                                    true_layouts=[_misplaced(lay, "S1", np.array(shift))], **kw)
+        _check_flagged(bad, "sensor")
+        # the impacts are where they should be: still consistent
+        assert bad.consistency["A"]["impact"].consistent(bad.thresholds["A"]["impact"])
+
+
+def test_consistency_sees_a_misplaced_impact(setup, models):
+    _, A, _ = models
+    hub, lay = setup.hubs["A"], setup.layouts["A"]
+    impacts = tuple(dataclasses.replace(i, position=i.position + np.array([0, 5e-3, 0]))
+                    if i.name == "I4" else i for i in lay.impacts)
+    res = vpt.measure_interface(A, FREQ, A.labels, A_INPUTS, hubs=[hub], layouts=[lay],
+                                errors=vpt.BenchErrors(noise=RelativeRMSNoise(0.01)), seed=3,
+                                true_layouts=[Layout(lay.sensors, impacts)], return_result=True)
+    _check_flagged(res, "impact")
+
+
+@pytest.mark.parametrize("noise", [None, 0.01])
+def test_consistency_sees_a_flexible_hub(setup, models, noise):
+    """Local sensor mounts resonating near the top of the band (4 kHz +- 30 %)."""
+    _, A, _ = models
+    errs = vpt.BenchErrors(noise=None if noise is None else RelativeRMSNoise(noise),
+                           flexibility_hz=4000.0, flexibility_scatter=0.3)
+    kw = dict(hubs=[setup.hubs["A"]], layouts=[setup.layouts["A"]], seed=2, return_result=True)
+    res = vpt.measure_interface(A, FREQ, A.labels, A_INPUTS, errors=errs, **kw)
+    _check_flagged(res, "sensor")
+    # the residual grows towards the local resonances: the top of the band is the worst
+    c = res.consistency["A"]["sensor"]
+    per_line = c.eps if c.chi is None else c.chi
+    n = FREQ.size
+    assert np.median(per_line[-n // 5:]) > 10 * np.median(per_line[: n // 5])
+    # the default (stiff, 20 kHz) mounts are not flagged at 1 % noise
+    if noise is not None:
+        stiff = vpt.measure_interface(A, FREQ, A.labels, A_INPUTS, errors=setup.errors.only(
+            "noise", "flexibility"), **kw)
+        assert stiff.consistency["A"]["sensor"].consistent(stiff.thresholds["A"]["sensor"])
+
+
+# ------------------------------------------------------------------------- refusals
+def test_all_radial_sensors_refused_naming_theta(setup, models):
+    _, A, _ = models
+    sensors = [{"name": f"S{k}", "kind": "uniaxial", "angle_deg": a, "radius": 0.032,
+                "direction": "radial"} for k, a in enumerate([0, 60, 120, 180, 240, 300])]
+    lay = ring_layout(sensors, [dict(i) for i in _impacts_of(setup.layouts["A"])],
+                      sensor_mass=0.003)
+    with pytest.raises(ValidationError, match=r"hub A: the sensor layout cannot observe virtual "
+                                              r"DOF theta"):
+        vpt.measure_interface(A, FREQ, A.labels, A_INPUTS, hubs=[setup.hubs["A"]], layouts=[lay])
+
+
+def _impacts_of(layout: Layout):
+    out = []
+    for i in layout.impacts:
+        out.append({"name": i.name, "angle_deg": float(np.degrees(np.arctan2(i.position[1],
+                                                                            i.position[0]))),
+                    "radius": float(np.hypot(*i.position[:2])), "direction": "tangential"})
+    return out
+
+
+def test_rank_deficient_impacts_refused(setup, models):
+    _, A, _ = models
+    lay = setup.layouts["A"]
+    # every hit along x through points of the x axis: no F_y, no M_z
+    impacts = tuple(Impact(f"I{k}", [x, 0, 0], [1, 0, 0]) for k, x in enumerate([-0.04, 0.0, 0.04]))
+    bad = Layout(lay.sensors, impacts)
+    with pytest.raises(ValidationError, match=r"impact layout cannot excite virtual DOF y and theta"):
+        vpt.measure_interface(A, FREQ, A.labels, A_INPUTS, hubs=[setup.hubs["A"]], layouts=[bad])
+    # all radial impacts: no moment about the axis
+    radial = tuple(Impact(f"I{k}", 0.04 * np.array([np.cos(a), np.sin(a), 0]),
+                          -np.array([np.cos(a), np.sin(a), 0])) for k, a in enumerate([0.3, 2.0, 4.0]))
+    with pytest.raises(ValidationError, match=r"cannot excite virtual DOF theta"):
+        vpt.measure_interface(A, FREQ, A.labels, A_INPUTS, hubs=[setup.hubs["A"]],
+                              layouts=[Layout(lay.sensors, radial)])
+
+
+def test_too_few_channels_and_bad_inputs(setup, models):
+    _, A, _ = models
+    s = Sensor("S1", [0.03, 0, 0], [[0, 1, 0], [1, 0, 0]], ("t", "r"), 0.003)
+    lay = Layout((s,), setup.layouts["A"].impacts)
+    with pytest.raises(ValidationError, match="2 sensor channel"):
+        vpt.measure_interface(A, FREQ, A.labels, A_INPUTS, hubs=[setup.hubs["A"]], layouts=[lay])
+    with pytest.raises(ValidationError, match="unknown error source 'wind'"):
+        vpt.BenchErrors().only("wind")
+    with pytest.raises(ValidationError, match="one layout per hub"):
+        vpt.measure_interface(A, FREQ, hubs=[setup.hubs["A"]], layouts=[])
+    bad_hub = vpt.Hub("A", ("A.x2", "A.y2", "A.nope"), 0.04)
+    with pytest.raises(ValidationError, match="A.nope"):
+        vpt.measure_interface(A, FREQ, hubs=[bad_hub], layouts=[setup.layouts["A"]])
+
+
+def test_setup_file_errors(tmp_path):
+    p = tmp_path / "v.toml"
+    p.write_text("[sensor]\nmass = 0.003\n[hub.A]\ndofs = ['A.x2', 'A.y2', 'A.theta22']\n"
+                 "radius = 0.04\n")
+    with pytest.raises(ConfigError, match=r"v.toml: missing 'layout'"):
+        vpt.load_setup(p)
+    with pytest.raises(ConfigError, match="no such VPT parameter file"):
+        vpt.load_setup(tmp_path / "missing.toml")
+    with pytest.raises(ConfigError, match="unknown key 'noise'"):
+        vpt.errors_from_table({"noise": 0.01})
+    with pytest.raises(ConfigError, match="unknown key 'noise'"):
+        vpt.load_setup(errors={"noise": 0.01})
+    quiet = vpt.load_setup(errors={"noise_level": 0.0, "flexibility_hz": 0})
+    assert quiet.errors.noise is None and quiet.errors.flexibility_hz is None
+    assert quiet.errors.mass_loading
+
+
+def test_default_setup_is_sane(setup):
+    assert set(setup.hubs) == {"A", "B"}
+    assert setup.hubs["A"].dofs == ("A.x2", "A.y2", "A.theta22")
+    assert setup.hubs["B"].dofs == ("B.x3", "B.y3", "B.theta31")
+    # triaxial: the axial channel is dropped (reads nothing in the planar model)
+    assert len(setup.layouts["A"].channel_labels(setup.hubs["A"])) == 6
+    assert all(not c.endswith(".z") for c in setup.layouts["A"].channel_labels(setup.hubs["A"]))
+    assert len(setup.layouts["A"].impacts) == 9 and len(setup.layouts["B"].impacts) == 9
+    assert set(setup.errors.active()) == set(vpt.SOURCES)
+    assert setup.errors.sensor_position_std == pytest.approx(0.5e-3)
+    assert setup.errors.sensor_orientation_std == pytest.approx(np.radians(1.0))
+
+
+# ------------------------------------------------------------------------- mass decoupling
+def test_sensor_mass_matrix_of_a_symmetric_ring():
+    m, r = 0.003, 0.032
+    pos = [[r * np.cos(a), r * np.sin(a), 0] for a in np.radians([90, 210, 330])]
+    M = vpt.sensor_mass_matrix(np.array(pos), np.full(3, m))
+    np.testing.assert_allclose(M, np.diag([3 * m, 3 * m, 3 * m * r**2]), atol=1e-18)
+
+
+@pytest.mark.parametrize("side", ["A", "B"])
+def test_sensor_mass_decoupling_recovers_unloaded(setup, models, side):
+    _, A, B = models
+    model, ins = (A, A_INPUTS) if side == "A" else (B, B_INPUTS)
+    kw = dict(hubs=[setup.hubs[side]], layouts=[setup.layouts[side]],
+              errors=vpt.BenchErrors(mass_loading=True), return_result=True)
+    res = vpt.measure_interface(model, FREQ, model.labels, ins, **kw)
+    loaded = vpt.measure_interface(model, FREQ, model.labels, ins, decouple_sensor_mass=False, **kw)
+    ref = model.frf(FREQ, model.labels, ins).data
+    L = setup.hubs[side].radius
+    # the loading is visible (so the test can fail) ...
+    assert _scaled_error(loaded.frf.data, ref, model.labels, ins, L) > 1e-4
+    # ... and its decoupling is exact to round-off: the VPT bound times the conditioning of
+    # the decoupling's small system I + Y D (largest over the lines)
+    tol = _tolerance(res, side) * _decoupling_cond(model, [setup.hubs[side]], [setup.layouts[side]])
+    assert _scaled_error(res.frf.data, ref, model.labels, ins, L) <= tol
+
+
+def _decoupling_cond(model, hubs, layouts) -> float:
+    """Largest condition number over the lines of I + Y_hh omega^2 M_s (all hubs at once)."""
+    h = [d for hub in hubs for d in hub.dofs]
+    n = len(h)
+    Ms = np.zeros((n, n))
+    for k, lay in enumerate(layouts):
+        Ms[3 * k:3 * k + 3, 3 * k:3 * k + 3] = vpt.sensor_mass_matrix(
+            np.array([s.position for s in lay.sensors]), np.array([s.mass for s in lay.sensors]))
+    Yhh = model.frf(FREQ, h, h).data
+    w2 = (2 * np.pi * FREQ) ** 2
+    return max(float(np.linalg.cond(np.eye(n)[None] + Yhh @ (w2[:, None, None] * Ms[None])).max()),
+               1.0)
+
+
+def test_decouple_mass_formula_against_inverse():
+    """Woodbury form == (Y'^-1 + w^2 M)^-1 on the hub block."""
+    rng = np.random.default_rng(0)
+    n_f = 7
+    X = rng.standard_normal((n_f, 3, 3)) + 1j * rng.standard_normal((n_f, 3, 3))
+    Y = X @ np.swapaxes(X, 1, 2) + 3 * np.eye(3)  # complex symmetric receptance-like
+    M = np.diag([1.0, 2.0, 0.5])
+    w = np.linspace(1, 2, n_f)
+    got = vpt.decouple_mass(Y, w, np.arange(3), np.arange(3), M)
+    ref = np.linalg.inv(np.linalg.inv(Y) + (w**2)[:, None, None] * M[None])
+    np.testing.assert_allclose(got, ref, rtol=1e-11, atol=1e-12 * np.abs(ref).max())
+
+
+# ------------------------------------------------------------------------- bench errors
+def test_error_sources_draw_from_independent_streams(setup):
+    hub, lay = setup.hubs["A"], setup.layouts["A"]
+    e = setup.errors
+    one = vpt.perturb_layout(lay, hub, e.only("impact_position"), seed=4)
+    two = vpt.perturb_layout(lay, hub, e.only("impact_position", "sensor_position"), seed=4)
+    for a, b in zip(one.impacts, two.impacts):
+        np.testing.assert_array_equal(a.position, b.position)
+    moved = [np.linalg.norm(a.position - b.position) for a, b in zip(two.sensors, lay.sensors)]
+    assert 0 < max(moved) < 10 * e.sensor_position_std * np.sqrt(3)
+    # orientation errors keep unit axes and turn them by about the std
+    rot = vpt.perturb_layout(lay, hub, e.only("sensor_orientation"), seed=4)
+    ang = [np.degrees(np.arccos(np.clip(np.sum(a.axes * b.axes, axis=1), -1, 1))).max()
+           for a, b in zip(rot.sensors, lay.sensors)]
+    assert all(0 < x < 6 for x in ang)
+    np.testing.assert_allclose(np.linalg.norm(rot.sensors[0].axes, axis=1), 1.0, rtol=1e-14)
+
+
+def test_same_seed_same_data(setup, models):
+    _, A, _ = models
+    kw = dict(hubs=[setup.hubs["A"]], layouts=[setup.layouts["A"]], errors=setup.errors, seed=9)
+    H1 = vpt.measure_interface(A, FREQ, ["A.theta22"], ["A.theta22"], **kw)
+    H2 = vpt.measure_interface(A, FREQ, ["A.theta22", "A.x1"], ["A.theta22"], **kw)
+    np.testing.assert_array_equal(H1.data[:, 0, 0], H2.data[:, 0, 0])
+    assert H1.provenance["vpt"]["errors"]["active"] == list(vpt.SOURCES)
+
+
+def test_two_hub_assembly_mass_decoupling(setup, models):
+    """Both hubs instrumented on the assembly: their masses are removed together."""
+    params, _, _ = models
+    full = reducer.full_model(params, "kramer")
+    dofs = ["A.theta22", "B.theta31", "A.x1"]
+    kw = dict(hubs=[setup.hubs["A"], setup.hubs["B"]],
+              layouts=[setup.layouts["A"], setup.layouts["B"]],
+              errors=vpt.BenchErrors(mass_loading=True), return_result=True)
+    res = vpt.measure_interface(full, FREQ, dofs, dofs, **kw)
+    loaded = vpt.measure_interface(full, FREQ, dofs, dofs, decouple_sensor_mass=False, **kw)
+    ref = full.frf(FREQ, dofs, dofs).data
+    assert _scaled_error(loaded.frf.data, ref, dofs, dofs, 0.04) > 1e-4
+    tol = max(_tolerance(res, "A"), _tolerance(res, "B")) * _decoupling_cond(
+        full, kw["hubs"], kw["layouts"])
+    assert _scaled_error(res.frf.data, ref, dofs, dofs, 0.04) <= tol
+
+
+def test_reconstruct_from_raw_data_equals_measure_interface(setup, models):
+    _, A, _ = models
+    kw = dict(hubs=[setup.hubs["A"]], layouts=[setup.layouts["A"]])
+    res = vpt.measure_interface(A, FREQ, A.labels, A_INPUTS, errors=setup.errors, seed=4,
+                                return_result=True, **kw)
+    again = vpt.reconstruct(res.raw, decouple_sensor_mass=True, **kw)
+    np.testing.assert_array_equal(again.frf.block(A.labels, A_INPUTS), res.frf.data)
+    with pytest.raises(ValidationError, match="must begin with the channels"):
+        vpt.reconstruct(res.raw.select(list(res.raw.outputs[1:])), **kw)
