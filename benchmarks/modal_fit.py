@@ -17,7 +17,10 @@ Part 2, acceptance (``--accept``): close pairs, heavy damping, 30 modes in band,
 pure noise; found/spurious modes, worst errors on the modes with peak SNR >= 10, and the
 ratio ||measured - truth|| / ||regenerated - truth||.
 
-Run: ``python benchmarks/modal_fit.py [--accept]`` (sets OMP_NUM_THREADS=1 first).
+Run: ``python benchmarks/modal_fit.py [--accept] [--householder]`` (sets OMP_NUM_THREADS=1
+first). ``--householder`` factors the shared LSFD / variable-projection basis by Householder QR
+(the code before h9, ``numpy.linalg.qr``) instead of CholeskyQR2
+(:func:`fbslab.modal.varpro.orthonormal_factor`): the before/after comparison on one machine.
 """
 
 from __future__ import annotations
@@ -181,6 +184,10 @@ def accept() -> None:
 
 
 if __name__ == "__main__":
+    if "--householder" in sys.argv:
+        import fbslab.modal.lsfd as _lsfd
+
+        _lsfd.orthonormal_factor = lambda P: (*np.linalg.qr(P), "householder")
     if "--accept" in sys.argv:
         accept()
     else:

@@ -17,9 +17,9 @@ from fbslab.io.text import read_complex_column, read_complex_columns
 from fbslab.io.uff import ASCII_RTOL
 from fbslab.plot.frf import Curve, noise_floor
 
-BEAM = Path(__file__).resolve().parents[2] / "shared" / "data" / "pyuff-beam"
-if not BEAM.is_dir():  # the work tree's sibling folder; elsewhere the tests skip
-    BEAM = Path("/work/shared/data/pyuff-beam")
+#: a copy of ../shared/data/pyuff-beam shipped with the tests (pyuff project, MIT licence,
+#: its LICENSE and README beside the data), so that the real-data tests run on any machine
+BEAM = Path(__file__).resolve().parent / "data" / "pyuff-beam"
 needs_beam = pytest.mark.skipif(not BEAM.is_dir(), reason="pyuff-beam data not present")
 #: peaks of the beam's bending modes (README of the data set), Hz
 BEAM_PEAKS = [51.5, 142.0, 279.0, 460.0, 687.0, 959.0]

@@ -182,6 +182,7 @@ def test_pitfall_lscf_damping_biased_low_under_noise(net, noisy_fit):
 
 
 @needs_reducer
+@pytest.mark.slow  # 5-10 s each
 @pytest.mark.parametrize("side", ["A", "B"])
 def test_reducer_subsystems_noise_free_and_one_percent(side):
     A, B = reducer.subsystems()
@@ -562,6 +563,7 @@ def test_pseudo_poles_kept_for_a_mode_just_outside_the_band(net):
 
 
 @needs_reducer
+@pytest.mark.slow  # 4-11 s
 def test_pseudo_poles_dropped_under_noise_when_no_mode_is_near_the_edges():
     # subsystem A of the reducer, 100-3500 Hz, 1 % noise: nothing between 3.5 and 33 kHz, and
     # only the rigid-body mass line below 100 Hz. The pseudo-poles fail the Akaike test and are
@@ -725,16 +727,13 @@ def test_reducer_double_roots_both_reported():
 def _read_beam():
     from pathlib import Path
 
-    folder = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "pyuff-beam"
-    if not folder.is_dir():
-        folder = Path("/work/shared/data/pyuff-beam")
+    folder = Path(__file__).resolve().parent / "data" / "pyuff-beam"  # copy of shared/data
     cols = [np.array([complex(x) for x in (folder / f"meas_point_{k}.txt").read_text().split()])
             for k in (1, 2, 3)]
     return np.stack(cols, axis=1)  # (1001, 3): accelerance, 1 output x 3 impacts
 
 
-@pytest.mark.skipif(not __import__("pathlib").Path("/work/shared/data/pyuff-beam").is_dir(),
-                    reason="pyuff beam data not available")
+@pytest.mark.slow  # 6-11 s
 def test_real_measured_free_free_beam():
     """Measured FRFs of a free-free beam (pyuff, MIT licence; one accelerometer, three impact
     points, 0-1000 Hz at 1 Hz, accelerance): the 0 Hz line skipped, the fit finds the six
@@ -782,3 +781,51 @@ def test_chart_labels_never_overlap():
     assert p[5] == pytest.approx(2808.7)  # an isolated label stays on its mode
     crowded = label_positions(np.linspace(3490, 3499, 5), 100.0, 3500.0)
     assert crowded.max() <= 3500.0 and np.all(np.diff(crowded) >= LABEL_GAP * 3400 * (1 - 1e-12))
+
+
+def test_shared_projection_equals_stacked_solve():
+    """h9: the residues of all columns eliminated by one factor of the shared basis
+    (CholeskyQR2, fbslab.modal.varpro) equal the solve of the stacked block-diagonal design
+    ``kron(I_cols, P)`` (Householder lstsq), within LS perturbation bounds (Wedin 1973;
+    Higham, *Accuracy and Stability*, 2nd ed., Thm 20.1): residual ``~ eps cond``,
+    coefficients ``~ eps (cond + cond^2 ||r|| / (||P|| ||c||))``, times a factor 10 p."""
+    from fbslab.modal.lsfd import _projection_residual, _solve, basis
+    from fbslab.modal.varpro import COND_MAX, orthonormal_factor
+
+    rng = np.random.default_rng(11)
+    omega = 2 * np.pi * np.linspace(50.0, 450.0, 160)
+    poles = 2 * np.pi * np.array([-1.5 + 120j, -2.0 + 200j, -2.0 + 201j, -4.0 + 330j,
+                                  -3.0 + 400j])
+    G = basis(poles, omega, "receptance", True, 4)  # close pair and s^3 term: cond ~ 300
+    n_c = 5
+    coef = rng.standard_normal((G.shape[1], n_c))
+    Y = G @ coef + 0.05 * (rng.standard_normal((omega.size, n_c))
+                           + 1j * rng.standard_normal((omega.size, n_c))) * np.abs(G @ coef)
+    Y = Y * rng.uniform(0.1, 10.0, n_c)[None, :]  # per-column weights: the basis stays shared
+    c, Q, s, cond = _solve(G, Y)
+    assert orthonormal_factor(np.concatenate([G.real, G.imag]) / s)[2] == "cholesky-qr2"
+    e = _projection_residual(G, Y)
+    # the stacked design of all columns, solved at once
+    P = np.concatenate([G.real, G.imag]) / s
+    yr = np.concatenate([Y.real, Y.imag]).T.reshape(-1)  # column after column
+    K = np.kron(np.eye(n_c), P)
+    cs = np.linalg.lstsq(K, yr, rcond=None)[0]
+    rs = (yr - K @ cs).reshape(n_c, -1).T
+    cs = cs.reshape(n_c, -1).T / s[:, None]
+    eps, p = np.finfo(float).eps, P.shape[1]
+    assert 10.0 < cond < 1e6  # a non-trivial, CholeskyQR2-sized condition number
+    rel_r = np.linalg.norm(rs) / np.linalg.norm(yr)
+    tol_r = 10 * p * eps * cond
+    tol_c = 10 * p * eps * (cond + cond**2 * rel_r)
+    er = np.concatenate([e.real, e.imag])
+    assert np.linalg.norm(er - rs) / np.linalg.norm(yr) < tol_r
+    assert np.linalg.norm(c - cs) / np.linalg.norm(cs) < tol_c
+    assert np.abs(Q.T @ Q - np.eye(p)).max() < 10 * p * eps
+    # beyond COND_MAX, Householder is used (CholeskyQR2 would lose orthogonality)
+    B = rng.standard_normal((400, 3))
+    B = np.column_stack([B, B[:, 0] + 1e-9 * B[:, 1]])
+    B /= np.linalg.norm(B, axis=0)
+    assert np.linalg.cond(B) > COND_MAX
+    Qb, Rb, method = orthonormal_factor(B)
+    assert method == "householder"
+    np.testing.assert_allclose(Qb @ Rb, B, atol=10 * eps)

@@ -44,6 +44,7 @@ import numpy as np
 
 from ..frf import QUANTITIES
 from ..models.lumped import chunk_lines
+from .varpro import orthonormal_factor
 
 __all__ = ["basis", "lsfd", "ema_constants", "refine_poles", "synthesise", "pseudo_poles",
            "significance", "drop_insignificant", "prune_pseudo_poles", "pseudo_pole_test",
@@ -106,17 +107,19 @@ def _unpack(coef: np.ndarray, m: int, lower: bool, n_upper: int):
     return R, LR, UR
 
 
-def _solve(G: np.ndarray, Y: np.ndarray):
+def _solve(G: np.ndarray, Y: np.ndarray, rhs: np.ndarray | None = None):
     """Real LS solution of ``[Re G; Im G] c = [Re Y; Im Y]`` with column scaling, via QR.
 
     Returns coefficients (p, n_cols), the orthonormal factor Q (2 n, p), the column scales
-    and the condition number of the scaled design matrix.
+    and the condition number of the scaled design matrix. ``rhs``: ``[Re Y; Im Y]`` if the
+    caller has it already (the refinement builds it once).
     """
     P = np.concatenate([G.real, G.imag], axis=0)
     s = np.linalg.norm(P, axis=0)
     s[s == 0] = 1.0
-    Q, Rm = np.linalg.qr(P / s)
-    rhs = np.concatenate([Y.real, Y.imag], axis=0)
+    Q, Rm, _ = orthonormal_factor(P / s)  # fbslab.modal.varpro: CholeskyQR2, or Householder
+    if rhs is None:
+        rhs = np.concatenate([Y.real, Y.imag], axis=0)
     c = np.linalg.lstsq(Rm, Q.T @ rhs, rcond=None)[0] / s[:, None]
     sv = np.linalg.svd(Rm, compute_uv=False)  # cond(P / s) = cond(Rm): Q is orthonormal
     cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
@@ -126,14 +129,15 @@ def _solve(G: np.ndarray, Y: np.ndarray):
 def _projection_residual(G: np.ndarray, Y: np.ndarray) -> np.ndarray:
     """Least-squares residual of Y on the real span of G's columns (complex, shape of Y).
 
-    From the orthonormal factor of the column-scaled real design ``[Re G; Im G]`` (Householder
-    QR, backward stable): ``e = y - Q Q^T y``. No coefficients are solved for, so no rank
-    truncation: nested designs give nested residuals even when the basis is nearly redundant.
+    From the orthonormal factor of the column-scaled real design ``[Re G; Im G]`` (CholeskyQR2
+    or Householder QR, both backward stable: :func:`fbslab.modal.varpro.orthonormal_factor`):
+    ``e = y - Q Q^T y``. No coefficients are solved for, so no rank truncation: nested designs
+    give nested residuals even when the basis is nearly redundant.
     """
     P = np.concatenate([G.real, G.imag], axis=0)
     s = np.linalg.norm(P, axis=0)
     s[s == 0] = 1.0
-    Q, _ = np.linalg.qr(P / s)
+    Q, _, _ = orthonormal_factor(P / s)  # fbslab.modal.varpro: CholeskyQR2, or Householder
     rhs = np.concatenate([Y.real, Y.imag], axis=0)
     e = rhs - Q @ (Q.T @ rhs)
     n = Y.shape[0]
@@ -673,12 +677,14 @@ def refine_poles(
                  "reverted": reverted}
 
 
-def _residual(lam: np.ndarray, omega, Yw, quantity, lower, n_upper):
-    """Variable-projection residual (real stacked), LSFD coefficients and Q for poles lam."""
+def _residual(lam: np.ndarray, omega, Yw, quantity, lower, n_upper, Yr=None):
+    """Variable-projection residual (real stacked), LSFD coefficients and Q for poles lam
+    (``Yr = [Re Yw; Im Yw]``, built here if not given)."""
     G = basis(lam, omega, quantity, lower, n_upper)
-    c, Q, _, _ = _solve(G, Yw)
+    if Yr is None:
+        Yr = np.concatenate([Yw.real, Yw.imag], axis=0)
+    c, Q, _, _ = _solve(G, Yw, Yr)
     P = np.concatenate([G.real, G.imag], axis=0)
-    Yr = np.concatenate([Yw.real, Yw.imag], axis=0)
     return Yr - P @ c, c, Q
 
 
@@ -691,13 +697,14 @@ def _levenberg_marquardt(x0, lo, hi, fixed, omega, Yw, quantity, lower, n_upper,
     q = _q(omega, quantity)[:, None]
     w = omega[:, None]
     cache: dict[str, object] = {}
+    Yr = np.concatenate([Yw.real, Yw.imag], axis=0)  # the data block, built once
 
     def evaluate(x):
         key = x.tobytes()
         if cache.get("key") != key:
             lam = (x[:m] + 1j * x[m:]) * scale
             r, c, Q = _residual(np.concatenate([lam, fixed]), omega, Yw, quantity, lower,
-                                n_upper)
+                                n_upper, Yr)
             cache.update(key=key, lam=lam, c=c, Q=Q, r=r)
         return cache
 
@@ -717,8 +724,10 @@ def _levenberg_marquardt(x0, lo, hi, fixed, omega, Yw, quantity, lower, n_upper,
         Cg = np.stack([c[:m], c[M:M + m]])  # (2 [g], m, n_c): Re R, Im R of the free poles
         C2 = np.einsum("gkc,hvc->gkhv", Cg, Cg)
         JtJ = scale**2 * np.einsum("tkguvh,gkhv->tkuv", G6, C2).reshape(2 * m, 2 * m)
-        DR = (D.T @ r).reshape(2, m, 2, n_c)
-        Jtr = -scale * np.einsum("tkgc,gkc->tk", DR, Cg).reshape(2 * m)
+        # J^T r = -scale sum_{g,c} D_(t,k,g)^T r_c c_gkc: contract r with the coefficients
+        # first (2 m columns instead of n_c x 4 m products)
+        W = (r @ Cg.reshape(2 * m, n_c).T).reshape(-1, 2, m)  # (2 n_f, g, k)
+        Jtr = -scale * np.einsum("ntkg,ngk->tk", D.reshape(-1, 2, m, 2), W).reshape(2 * m)
         return JtJ, Jtr
 
     x = x0
