@@ -20,9 +20,9 @@ from typing import Any
 
 import numpy as np
 
-from .errors import LabelError, ValidationError
+from .errors import ConfigError, LabelError, ValidationError
 
-__all__ = ["CHUNK_BYTES", "chunk_lines", "pole_frequency_hz", "pole_damping", "cond_from_sv",
+__all__ = ["read_toml", "CHUNK_BYTES", "chunk_lines", "pole_frequency_hz", "pole_damping", "cond_from_sv",
            "batched_cond", "label_tuple", "validate_freq", "available_memory", "check_memory",
            "format_bytes", "MEMORY_ENV"]
 
@@ -191,3 +191,22 @@ def check_memory(needed: float, what: str, hint: str = "", available: int | None
     msg = (f"{what} needs {format_bytes(needed)} of memory, {format_bytes(avail)} available "
            f"(MemAvailable, or ${MEMORY_ENV})")
     raise ValidationError(f"{msg}; {hint}" if hint else msg)
+
+
+def read_toml(path: str | os.PathLike, what: str = "--config") -> dict[str, Any]:
+    """The tables of a TOML file; :class:`ConfigError` naming ``what`` and the file when it is
+    missing, and the file and the parser's message when it is not valid TOML."""
+    from pathlib import Path
+
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # pragma: no cover - Python 3.10
+        import tomli as tomllib  # type: ignore[no-redef]
+
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"{what}: {p}: no such file")
+    try:
+        return tomllib.loads(p.read_text("utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: invalid TOML ({exc})") from None

@@ -35,14 +35,10 @@ from typing import Any
 import numpy as np
 
 from ._json import dumps
+from ._util import read_toml
 from .errors import ConfigError, FbslabError
 from .frf import FRF, atomic_path
 from .models import reducer
-
-try:
-    import tomllib
-except ModuleNotFoundError:  # pragma: no cover
-    import tomli as tomllib  # type: ignore[no-redef]
 
 __all__ = ["DEFAULT_CONFIG", "load_config", "setup", "compute", "render", "run_pipeline",
            "RunResult", "PipelineResult", "Setup"]
@@ -90,12 +86,7 @@ def load_config(path: str | Path | None) -> dict[str, Any]:
     if path is None:
         return cfg
     p = Path(path)
-    if not p.is_file():
-        raise ConfigError(f"--config: {p}: no such file")
-    try:
-        user = tomllib.loads(p.read_text("utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: invalid TOML ({exc})") from None
+    user = read_toml(p)
     for table, value in user.items():
         if table not in DEFAULT_CONFIG and table not in OTHER_TABLES:
             raise ConfigError(f"{p}: unknown table [{table}] "

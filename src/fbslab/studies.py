@@ -218,20 +218,11 @@ def load_study_parameters(path: str | Path | None) -> dict:
     """
     if path is None:
         return reducer.load_parameters()
+    from ._util import read_toml
     from .pipeline import DEFAULT_CONFIG, OTHER_TABLES
 
-    try:
-        import tomllib
-    except ModuleNotFoundError:  # pragma: no cover
-        import tomli as tomllib  # type: ignore[no-redef]
-
     p = Path(path)
-    if not p.is_file():
-        raise ConfigError(f"--config: {p}: no such file")
-    try:
-        user = tomllib.loads(p.read_text("utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: invalid TOML ({exc})") from None
+    user = read_toml(p)
     if "parameters" in user:
         over = user["parameters"]
         if not isinstance(over, Mapping):
