@@ -170,3 +170,27 @@ def test_stage_progress_ticks_and_prints_messages_after_the_line(monkeypatch, ca
     assert text.count("fit: 1/2 (50 %) fitting") >= 2  # redrawn by the heartbeat
     assert re.search(r"fit: 2/2 \(100 %\) done, \d+\.\d s *\nwarning: late\n$", text)
     assert capsys.readouterr().out == "result line\n"
+
+
+def test_modal_fit_reports_its_orders_and_refinement_in_the_open_line():
+    """fbslab.progress.detail: the pLSCF orders and the pole refinement's iterations show in
+    the innermost open progress line (here a forced-on line over a StringIO), and nothing is
+    written when no line is open."""
+    from fbslab.modal import fit
+    from fbslab.models import spring_network
+    from fbslab.progress import _ACTIVE, detail, progress
+    from fbslab.virtual import RelativeRMSNoise, frequency_grid, measure
+
+    detail("no line open: nothing happens")
+    model = spring_network([1.0, 1.2, 0.9], [(0, 1, 4e5), (1, 2, 6e5)], ground=[(0, 3e5)],
+                           rayleigh=(0.0, 2e-5))
+    freq = frequency_grid(2.0, 400.0, 2.0)
+    frf = measure(model, freq, model.labels, model.labels[:2], noise=RelativeRMSNoise(0.01),
+                  seed=4)
+    line = io.StringIO()
+    with progress("fit", enabled=True, stream=line, delay=0.0) as bar:
+        bar._MIN_INTERVAL = 0.0  # draw every update
+        fit(frf)
+    assert not _ACTIVE
+    text = line.getvalue()
+    assert "pLSCF order" in text and "pole refinement" in text, text[-300:]

@@ -85,6 +85,7 @@ class Progress:
         self.delay = float(delay)
         self._last = -1.0
         self._note = ""
+        self._detail = ""
         self._width = 0
 
     def update(self, advance: int = 1, note: str | None = None) -> None:
@@ -108,6 +109,8 @@ class Progress:
         else:
             head = f"{self.name}: {self.count}"
         note = f" {self._note}" if self._note else ""
+        if self._detail:
+            note += f" ({self._detail})"
         return f"{head}{note}, {now - self._t0:.1f} s"
 
     def _draw(self, now: float, end: str = "") -> None:
@@ -127,13 +130,32 @@ class Progress:
         self.enabled = False
 
     def __enter__(self) -> Progress:
+        _ACTIVE.append(self)
         if self.enabled and self.delay <= 0:
             self._draw(self._t0)
         return self
 
     def __exit__(self, exc_type, exc, tb) -> bool:
+        if self in _ACTIVE:
+            _ACTIVE.remove(self)
         self.close(ok=exc_type is None)
         return False
+
+
+#: The progress lines open now (innermost last): :func:`detail` writes into the innermost.
+_ACTIVE: list[Progress] = []
+
+
+def detail(text: str) -> None:
+    """Show ``text`` (e.g. ``"pLSCF order 12/44"``) in the innermost open progress line, in
+    brackets after its note; nothing when no line is open or it is off. For numerical code
+    deep inside a step (the orders of a modal fit, the evaluations of its refinement), which
+    thereby reports progress without a progress object being threaded through its calls.
+    Cheap: the line is redrawn at most 10 times a second."""
+    if _ACTIVE:
+        bar = _ACTIVE[-1]
+        bar._detail = str(text)
+        bar.update(0)
 
 
 def progress(name: str, total: int | None = None, *, enabled: bool | None = None,

@@ -44,6 +44,7 @@ import numpy as np
 
 from ..frf import QUANTITIES
 from ..models.lumped import chunk_lines
+from ..progress import detail
 from .varpro import orthonormal_factor
 
 __all__ = ["basis", "lsfd", "ema_constants", "refine_poles", "synthesise", "pseudo_poles",
@@ -740,6 +741,7 @@ def _levenberg_marquardt(x0, lo, hi, fixed, omega, Yw, quantity, lower, n_upper,
     mu = 1e-3
     while iterations < max_iter:  # optimiser iterations (not frequency lines)
         iterations += 1
+        detail(f"pole refinement: {m} poles, iteration {iterations}, {nfev} evaluations")
         d = np.diag(A).copy()
         d[d == 0] = 1.0
         accepted = False

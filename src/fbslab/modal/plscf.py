@@ -44,6 +44,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from ..errors import FitError
+from ..progress import detail
 from .poles import ZOOM_GAP, PoleArray, check_grid
 
 __all__ = ["PLSCFPoles", "plscf_poles", "plscf_orders"]
@@ -195,5 +196,6 @@ def plscf_poles(
         poles.append(lam)
         parts.append(Lk)
         orders.append(np.full(lam.size, n))
+        detail(f"pLSCF order {n}/{max_order}")
     return PLSCFPoles(np.concatenate(orders), np.concatenate(poles),
                       np.concatenate(parts, axis=0), int(max_order), n_roots, n_i)
