@@ -91,8 +91,9 @@ class Progress:
     def update(self, advance: int = 1, note: str | None = None) -> None:
         """Count ``advance`` more steps done (0 to change only the note)."""
         self.count += int(advance)
-        if note is not None:
+        if note is not None:  # a new note (the next stage): the detail of the last one ends
             self._note = str(note)
+            self._detail = ""
         if not self.enabled:
             return
         now = time.monotonic()
@@ -126,6 +127,7 @@ class Progress:
             return  # nothing drawn yet: nothing to end
         if ok:
             self._note = "done"
+        self._detail = ""
         self._draw(time.monotonic(), end="\n")
         self.enabled = False
 
