@@ -166,21 +166,9 @@ class StageProgress:
         return False
 
 
-def _check_outputs(inp: Path, out: Path, summary: Path) -> None:
-    for flag, p in (("--output", out), ("--summary", summary)):
-        folder = p.parent if str(p.parent) else Path(".")
-        if not folder.is_dir():
-            raise ValidationError(f"{flag}: output folder {folder} of {p} does not exist")
-        if p.exists() and p.is_dir():
-            raise ValidationError(f"{flag}: {p} is a folder")
-        if inp.exists() and p.exists() and p.resolve() == inp.resolve():
-            raise ValidationError(f"{flag}: {p} is the input file; refusing to overwrite it")
-    if out.resolve() == summary.resolve():
-        raise ValidationError(f"--output and --summary are the same file {out}")
-
-
-def _check_extra(inp: Path, paths: dict[str, Path | None]) -> None:
-    """--shapes / --chart: folder exists, known extension, no clash with the other outputs."""
+def _check_outputs(inp: Path, paths: dict[str, Path | None]) -> None:
+    """Every output (--output, --summary, --shapes, --chart): its folder exists, it is not a
+    folder nor the input file, no two are the same file; --shapes has a known extension."""
     seen: dict[Path, str] = {}
     for flag, p in paths.items():
         if p is None:
@@ -239,10 +227,9 @@ def run(args: argparse.Namespace) -> int:
     band = parse_band(args.band)
     if args.modes is not None and args.modes < 1:
         raise ValidationError(f"--modes: expected a number of modes >= 1, got {args.modes}")
-    _check_outputs(inp, out, summary_path)
     shapes_path = Path(args.shapes) if getattr(args, "shapes", None) else None
     chart_path = Path(args.chart) if getattr(args, "chart", None) else None
-    _check_extra(inp, {"--output": out, "--summary": summary_path, "--shapes": shapes_path,
+    _check_outputs(inp, {"--output": out, "--summary": summary_path, "--shapes": shapes_path,
                        "--chart": chart_path})
     from .._util import check_memory
 
