@@ -211,7 +211,7 @@ def table_eiv(seeds: int, nboot: int) -> None:
         e1 = identify(YC, YA, YB, J, "forward", bootstrap=nboot, seed=s)
         rows["ML forward, profile se"].append(
             (e1.k / kt - 1, e1.c / ct - 1, e1.k_std / kt, e1.c_std / ct))
-        bs = e1.info["bootstrap"]["std"]
+        bs = e1.info.bootstrap.std
         rows[f"ML forward, bootstrap se ({nboot})"].append(
             (e1.k / kt - 1, e1.c / ct - 1, bs["k"] / kt, bs["c"] / ct))
     print_coverage(rows, len(J), "estimator / error bars", 34)

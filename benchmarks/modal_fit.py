@@ -17,8 +17,9 @@ Part 2, acceptance (``--accept``): close pairs, heavy damping, 30 modes in band,
 pure noise; found/spurious modes, worst errors on the modes with peak SNR >= 10, and the
 ratio ||measured - truth|| / ||regenerated - truth||.
 
-Run: ``python benchmarks/modal_fit.py [--accept] [--householder]`` (sets OMP_NUM_THREADS=1
-first). ``--householder`` factors the shared LSFD / variable-projection basis by Householder QR
+Run: ``python benchmarks/modal_fit.py [--accept] [--coverage] [--householder]`` (sets
+OMP_NUM_THREADS=1 first; ``--coverage``: the standard errors of the fitted poles over 100
+noise seeds). ``--householder`` factors the shared LSFD / variable-projection basis by Householder QR
 (the code before h9, ``numpy.linalg.qr``) instead of CholeskyQR2
 (:func:`fbslab.modal.varpro.orthonormal_factor`): the before/after comparison on one machine.
 """
@@ -94,6 +95,10 @@ def speed() -> None:
     freq2 = (fmax / 8000) * np.arange(1, 8001)
     cases.append(("60 x 3 x 8000 recep", m2, freq2, m2.labels, [m2.labels[k] for k in (0, 20, 40)],
                   "receptance"))
+    with warnings.catch_warnings(), contextlib.redirect_stderr(io.StringIO()):
+        warnings.simplefilter("ignore")
+        from sdypy import EMA  # noqa: F401 - imported before any timing (3-5 s, matplotlib):
+        # fbslab's fit calls sdypy-EMA's get_constants, so the first fit paid for it before
     print(f"modal fit speed, OMP_NUM_THREADS={os.environ['OMP_NUM_THREADS']}, 1 % noise, one run")
     print(f"{'case':<22}{'order':>6}{'fbslab':>9}{'modes':>8}{'spur':>5}{'f err':>9}{'z err':>9}"
           f" | {'sdypy':>8}{'modes':>8}{'f err':>9}{'z err':>9}")
@@ -107,7 +112,7 @@ def speed() -> None:
             warnings.simplefilter("ignore")
             mm = fit(frf)
         t_f = time.perf_counter() - t
-        order = int(mm.info["max_order"])
+        order = int(mm.info.max_order)
         a = score(mm.frequencies_hz, mm.damping_ratios, fn, zt)
         t = time.perf_counter()
         bf, bz = sdypy_fit(frf, order, fn)
@@ -115,7 +120,45 @@ def speed() -> None:
         b = score(bf, bz, fn, zt)
         print(f"{name:<22}{order:>6}{t_f:>8.1f}s{a[0]:>8}{a[1]:>5}{a[2]:>9.1e}{a[3]:>9.1e}"
               f" | {t_s:>7.1f}s{b[0]:>8}{b[2]:>9.1e}{b[3]:>9.1e}", flush=True)
+        ref = (mm.info.refinement or {})
+        nan = np.full(mm.n_modes, np.nan)  # (no standard errors before h1-refine)
+        fs = getattr(mm, "natural_frequencies_std_hz", nan) / mm.frequencies_hz
+        zs = getattr(mm, "damping_ratios_std", nan) / mm.damping_ratios
+        print(f"{'':<22}refinement: {ref.get('nfev')} evaluations, passes "
+              f"{[(p['nfev'], p['stop']) for p in ref.get('passes', [])]}; median relative "
+              f"std: f {np.nanmedian(fs) if np.isfinite(fs).any() else np.nan:.1e}, zeta "
+              f"{np.nanmedian(zs) if np.isfinite(zs).any() else np.nan:.1e}", flush=True)
     print("sdypy-EMA is given the true frequencies (select_closest_poles); fbslab is not.")
+
+
+def coverage(n_seeds: int = 100) -> None:
+    """Coverage of the standard errors of ``fit`` (fbslab.modal.uncertainty): a 3-DOF chain,
+    1 % noise, one reference, ``n_seeds`` noise seeds; share of the true f_n and zeta within
+    2 std (95.4 % if the standard errors are right) and the RMS of the z-scores (1)."""
+    from fbslab.modal._cases import true_poles
+    from fbslab.models import spring_network
+
+    base = spring_network([1.0, 1.3, 0.8], [(0, 1, 2e6), (1, 2, 3e6)], ground=[(0, 1e6)])
+    m = LumpedModel(base.labels, base.M, base.K, modal_damping(base.M, base.K, 0.01))
+    lam = true_poles(m)
+    fn, zt = np.abs(lam) / (2 * np.pi), -lam.real / np.abs(lam)
+    freq = frequency_grid(1.0, 1.3 * fn.max(), 0.5)
+    zs, t = [], time.perf_counter()
+    for seed in range(n_seeds):
+        frf = measure(m, freq, m.labels, [m.labels[0]], noise=RelativeRMSNoise(0.01), seed=seed)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            mm = fit(frf)
+        if mm.n_modes != fn.size:
+            continue
+        zs.append(np.concatenate([(mm.natural_frequencies_hz - fn) / mm.natural_frequencies_std_hz,
+                                  (mm.damping_ratios - zt) / mm.damping_ratios_std]))
+    z = np.array(zs)
+    ok = np.isfinite(z)
+    print(f"std coverage, {len(zs)}/{n_seeds} fits with 3 modes, {z.size} z-scores "
+          f"({int((~ok).sum())} NaN): within 2 std {np.mean(np.abs(z[ok]) < 2):.3f} "
+          f"(f {np.mean(np.abs(z[:, :3]) < 2):.3f}, zeta {np.mean(np.abs(z[:, 3:]) < 2):.3f}), "
+          f"RMS z {np.sqrt(np.mean(z[ok] ** 2)):.3f}; {time.perf_counter() - t:.0f} s")
 
 
 def peak_snr(model, frf, level):
@@ -161,7 +204,7 @@ def accept() -> None:
                                  if np.min(np.abs(fn / x - 1)) < 0.01})
         reg = mm.regenerate(frf.freq, frf.outputs, frf.inputs, quantity=frf.quantity).data
         gain = np.linalg.norm(frf.data - exact) / np.linalg.norm(reg - exact)
-        rows.append((name, a[0], spur, a[2], a[3], gain, len(mm.info.get("unresolved", [])),
+        rows.append((name, a[0], spur, a[2], a[3], gain, len(mm.info.unresolved),
                      len(w), t))
     rng = np.random.default_rng(0)
     fq = frequency_grid(1.0, 1000.0, 1.0)
@@ -190,5 +233,7 @@ if __name__ == "__main__":
         _lsfd.orthonormal_factor = lambda P: (*np.linalg.qr(P), "householder")
     if "--accept" in sys.argv:
         accept()
+    elif "--coverage" in sys.argv:  # standard errors of the poles (h1-refine)
+        coverage()
     else:
         speed()

@@ -23,7 +23,20 @@ Reported per scenario:
   ``sqrt(k_std^2 + k_geo_std^2)``.
 
 Run: ``python benchmarks/vpt_budget.py [--out DIR] [--scenarios all,noise] [--seeds 1]
-[--scales 0.5,0.25,0.1]``
+[--scales 0.5,0.25,0.1] [--bench issue]``. ``--bench issue`` starts from the issue's hand-made
+bench (0.5 mm, 1 deg; ``[benches.issue]`` of data/vpt.toml) instead of the default careful one.
+This is the full path (noise, modal fits, forward joint fit per scenario); ``fbslab run``
+computes the noise-free part of the same budget by a cheap path (fbslab.vpt.budget).
+
+``--coverage N``: instead, the coverage of the run's joint error bars over N seed sets
+(seeds ``1+10i, 2+10i, 3+10i``; the main job's measurement, joint identification and geometric
+propagation, ``pipeline.stage_geometric_uncertainty``, no fit): for each, the k error over the
+noise-only and over the total (noise and stated geometry) standard error; the fraction with
+``|z| <= 2`` (95 % expected for a Gaussian error bar); the one-step joint inertance over its
+noise-only and total standard deviation, and the share declared identifiable with the verdicts
+judged against noise only and against noise and geometry (``fbslab.joint.geometric_verdicts``).
+``--joint-mass M`` gives the joint an inertance M (kg m^2), measured by the virtual point too,
+that the verdicts must flag.
 (about 10 s per scenario on one core). With ``--out`` it also writes ``budget.csv``,
 ``budget.json``, the layout figure and the consistency figure of the all-errors scenario.
 """
@@ -183,12 +196,84 @@ def geometric_k_spread(vs, geo, results, pairs, ia, ib, n_draws: int, method: st
     return float(np.std(ks, ddof=1))
 
 
+def _bench_table(name: str) -> dict:
+    """The ``[benches.NAME]`` table of the embedded data/vpt.toml (overrides of [errors])."""
+    from importlib import resources
+
+    import tomllib
+
+    text = resources.files("fbslab").joinpath("data/vpt.toml").read_text("utf-8")
+    return dict(tomllib.loads(text)["benches"][name])
+
+
+def _with_joint_mass(mass: float) -> None:
+    """Give the reducer's joints an inertance ``mass`` (kg m^2 on the torsional pair, kg on
+    translations): the assembly is then measured from the primal assembly with that joint
+    (``reducer.assembled_model``; equal to ``full_model`` for ``mass = 0``), the subsystems and
+    the true k and c unchanged."""
+    interface, assembled = reducer.interface, reducer.assembled_model
+
+    def with_mass(params=None, coupling="rigid"):
+        rigid, joints = interface(params, coupling)
+        return rigid, [dataclasses.replace(j, m=mass) for j in joints]
+
+    reducer.interface = with_mass
+    reducer.full_model = lambda params=None, coupling="rigid": assembled(params, coupling)
+
+
+def coverage(n: int, extra: dict, joint_mass: float = 0.0) -> int:
+    """Coverage of the joint's error bars (noise-only and total) over ``n`` seed sets, and the
+    share declared identifiable with the verdicts judged against noise only and against
+    noise and geometry (``fbslab.joint.geometric_verdicts``)."""
+    print(f"# joint error-bar coverage -- {machine()}")
+    print("| seeds | k err % | std noise % | std geometry % | z noise | z total | m z noise | "
+          "m z total | m p total | k shift / std | identifiable (noise only) | identifiable |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    base = pipeline.setup(extra or None)
+    m = pipeline.stage_models(base)
+    if joint_mass:
+        _with_joint_mass(joint_mass)
+    zt, zn, idn, idt = [], [], [], []
+    for i in range(n):
+        cfg = {**extra, "seeds": {"A": 1 + 10 * i, "B": 2 + 10 * i, "AB": 3 + 10 * i}}
+        s = pipeline.setup(cfg)
+        subs = pipeline.stage_measurement(s, m)
+        j = pipeline.stage_joint(s, subs, defer_warnings=True)
+        pipeline.stage_geometric_uncertainty(s, subs, j)
+        p = j.summary["pairs"][0]
+        v = j.estimate.verdicts[0]
+        g = v.geometry or {}
+        noise_only = g.get("noise_only", {}).get("identifiable", p["identifiable"])
+        idn.append(bool(noise_only))
+        idt.append(bool(p["identifiable"]))
+        zn.append((p["k"] - p["k_true"]) / p["k_std_noise"])
+        zt.append(p["k_z"])
+        mz = (v.inertance_estimate / v.inertance_std
+              if v.inertance_estimate is not None and v.inertance_std else float("nan"))
+        print(f"| {1 + 10 * i},{2 + 10 * i},{3 + 10 * i} | {p['k_error_pct']:+.3f} | "
+              f"{100 * p['k_std_noise'] / p['k_true']:.3f} | "
+              f"{100 * p['k_std_geometry'] / p['k_true']:.3f} | {zn[-1]:+.2f} | {zt[-1]:+.2f} | "
+              f"{mz:+.2f} | {g.get('inertance_z') or float('nan'):+.2f} | "
+              f"{g.get('inertance_p') or float('nan'):.2g} | "
+              f"{g.get('k_shift_in_std') or float('nan'):.2f} | {noise_only} | "
+              f"{p['identifiable']} |", flush=True)
+    zt_a, zn_a = np.abs(zt), np.abs(zn)
+    print(f"# |z| <= 2: total {np.mean(zt_a <= 2):.0%} (RMS z {np.sqrt(np.mean(np.square(zt))):.2f}),"
+          f" noise only {np.mean(zn_a <= 2):.0%} (RMS z {np.sqrt(np.mean(np.square(zn))):.2f})")
+    print(f"# identifiable: {np.mean(idt):.0%} judged against noise and geometry, "
+          f"{np.mean(idn):.0%} against noise only")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--scenarios", default=None,
                     help="comma-separated substrings of scenario names (default: all)")
     ap.add_argument("--seeds", type=int, default=1, help="noise/geometry seed sets (offsets 0..N-1)")
+    ap.add_argument("--bench", default="",
+                    help="a named bench of data/vpt.toml ([benches.NAME], e.g. issue) as the "
+                         "starting errors instead of [errors]")
     ap.add_argument("--scale", type=float, default=1.0,
                     help="factor on the default geometric error stds (positions, orientations)")
     ap.add_argument("--draws", type=int, default=0,
@@ -197,11 +282,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scales", default="",
                     help="comma-separated factors: extra all-errors scenarios with the geometric "
                          "error stds scaled (e.g. 0.5,0.25,0.1)")
+    ap.add_argument("--coverage", type=int, default=0,
+                    help="coverage of the run's joint error bars over N seed sets (see above)")
+    ap.add_argument("--joint-mass", type=float, default=0.0,
+                    help="with --coverage: an inertance on the joint (kg m^2), measured by the "
+                         "virtual point too: the verdicts must flag it")
     args = ap.parse_args(argv)
     warnings.simplefilter("ignore")  # fit and identifiability warnings: the table says it all
+    if args.coverage:
+        return coverage(args.coverage,
+                        {"vpt": {"errors": _bench_table(args.bench)}} if args.bench else {},
+                        joint_mass=args.joint_mass)
     s = pipeline.setup()
     m = pipeline.stage_models(s)
     vs = vpt.load_setup()
+    if args.bench:
+        if args.bench not in vs.benches:
+            ap.error(f"--bench: no bench {args.bench!r} (known: {', '.join(vs.benches)})")
+        vs = dataclasses.replace(vs, errors=vs.benches[args.bench])
     if args.scale != 1.0:
         e = vs.errors
         vs = dataclasses.replace(vs, errors=e.replace(

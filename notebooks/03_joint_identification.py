@@ -110,7 +110,7 @@ METHODS = ["in-situ", "transfer", "forward"]
 
 def identify(data, method, **kw):
     # IllConditionedWarning flags poorly identifiable parameters (stiff joints, section 5):
-    # silenced here, and kept in est.info["warnings"], which the sweep below reports.
+    # silenced here, and kept in est.info.warnings, which the sweep below reports.
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", IllConditionedWarning)
         return identify_joint(data[0], data[1], pairs, method=method, **kw)
@@ -228,7 +228,7 @@ for k in k_sweep:
                      "noise-free k error": abs(e0.k[0] / k - 1),
                      "k error (%)": 100 * (e1.k[0] / k - 1),
                      "k std (%)": 100 * e1.k_std[0] / k,
-                     "warnings": len(e1.info.get("warnings", []))})
+                     "warnings": len(e1.info.warnings)})
 sweep = pd.DataFrame(rows)
 sweep.pivot(index="k true", columns="method", values=["k error (%)", "k std (%)", "warnings"])
 

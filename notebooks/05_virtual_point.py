@@ -27,11 +27,12 @@
 # 1. look at the hub layouts (where the sensors and impacts are);
 # 2. measure sensor responses to impacts and reconstruct `A.x2, A.y2, A.theta22` by VPT;
 # 3. check that the reconstruction is exact on a perfect bench;
-# 4. read the consistency indicators, on the default (imperfect) bench and with one sensor
-#    misplaced by 5 mm;
+# 4. read the consistency indicators, on the default bench, on a hand-made bench and with one
+#    sensor misplaced by 5 mm;
 # 5. remove the sensors' own mass from the data (decoupling);
-# 6. run the whole virtual test (fit, coupling, joint identification) with
-#    `rotations = "virtual point"`, and see what the bench errors do to it.
+# 6. run the whole virtual test (fit, coupling, joint identification; `fbslab run` measures
+#    the hubs this way by default), with error bars that include the geometric uncertainty,
+#    and read its error budget.
 
 # %%
 # %matplotlib inline
@@ -41,10 +42,12 @@ import warnings
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
+from IPython.display import Markdown, display
 
 from fbslab import pipeline, vpt
 from fbslab.models import reducer
 from fbslab.plot.vpt import consistency_figure, layout_figure
+from fbslab.report import budget_table
 from fbslab.virtual import RelativeRMSNoise, frequency_grid
 
 pd.set_option("display.float_format", lambda x: f"{x:.4g}")
@@ -136,30 +139,40 @@ assert rel < bound, (rel, bound)
 #   the residual is only noise. A layout is flagged when the band $\chi > 1.5$.
 #
 # The same holds for the impacts (the reconstructed hub loads predict every impact's FRFs).
-# The **default bench** (`data/vpt.toml`) has 1 % noise, sensor and impact positions 0.5 mm
-# and orientations 1° standard deviation, 3 g sensors and local mounts resonating at
-# 20 kHz ± 20 %: a careful but real test.
+# Two benches of `data/vpt.toml`, both with 1 % noise, 3 g sensors and local mounts resonating
+# at 20 kHz ± 20 %:
+#
+# * the **default** (what `fbslab run` uses): a careful engineer's bench, sensors in the seats
+#   of a machined mounting ring (positions 0.05 mm, orientations 0.2° standard deviation),
+#   a guided hammer on machined impact points (0.1 mm, 0.25°), each value justified in the file;
+# * the **issue** bench (`setup.benches["issue"]`): sensors glued and impacts hit by hand,
+#   0.5 mm and 1°.
 
 # %%
+hand = vpt.measure_interface(A, freq, A.labels, ins, hubs=[hubA], layouts=[layA],
+                             errors=setup.benches["issue"], seed=1, return_result=True)
 rows = {}
-for kind in ("sensor", "impact"):
-    c = res.consistency["A"][kind]
-    rows[kind] = {"eps band": c.eps_band, "rho band": c.rho_band, "chi band": c.chi_band,
-                  "consistent": c.consistent(res.thresholds["A"][kind])}
-print("hub A, default bench errors:")
+for bench, r in (("default", res), ("issue (by hand)", hand)):
+    for kind in ("sensor", "impact"):
+        c = r.consistency["A"][kind]
+        rows[(bench, kind)] = {"eps band": c.eps_band, "rho band": c.rho_band,
+                               "chi band": c.chi_band,
+                               "consistent": c.consistent(r.thresholds["A"][kind])}
+print("hub A:")
 pd.DataFrame(rows).T
 
 # %%
-fig = consistency_figure(res.consistency, res.thresholds)
+fig = consistency_figure({"A, issue bench (by hand)": hand.consistency["A"]},
+                         {"A, issue bench (by hand)": hand.thresholds["A"]})
 plt.show()
 
 # %% [markdown]
-# Both indicators flag the default bench ($\chi$ of 7–9 against 1.5): 0.5 mm and 1° are
-# small, but the hub's large torsional motion turns them into residuals well above the 1 %
-# noise: $\chi$ is largest at low frequency, where the free torsional rigid-body motion
-# dominates the channels, and at the torsional mode near 490 Hz; above about 1 kHz the residual
-# is at the noise level. The thin curves show how the residual spreads over the
-# channels and the impacts.
+# The default bench is consistent on hub A ($\chi$ close to 1: what is left is mostly noise);
+# the hand-made bench is flagged ($\chi$ of 7–9 against 1.5): 0.5 mm and 1° are small, but the
+# hub's large torsional motion turns them into residuals well above the 1 % noise: $\chi$ is
+# largest at low frequency, where the free torsional rigid-body motion dominates the channels,
+# and at the torsional mode near 490 Hz; above about 1 kHz the residual is at the noise level.
+# The thin curves show how the residual spreads over the channels and the impacts.
 #
 # ### A sensor misplaced by 5 mm
 #
@@ -268,16 +281,21 @@ plt.show()
 # ## 6. The whole virtual test with a virtual point
 #
 # `fbslab run` (here its in-memory form `pipeline.compute`) measures A, B and the assembly,
-# fits them, couples them and identifies the joint. With `[measurement] rotations =
-# "virtual point"` every hub DOF is reconstructed by VPT on the default bench of
-# `data/vpt.toml` (all the errors above); the summary records each hub's consistency.
+# fits them, couples them and identifies the joint. By default (`[measurement] rotations =
+# "virtual point"`; `"direct"` measures the hub DOFs as such) every hub DOF is reconstructed
+# by VPT on the default bench of `data/vpt.toml`; the summary records each hub's consistency.
+#
+# The joint's error bar carries two parts. The identification's own (`k_std_noise`) knows only
+# the noise. The geometry the engineer enters is known to its stated standard deviations only,
+# so the run re-reduces the **same raw data** with `[vpt] draws = 10` geometries drawn with
+# those stds and identifies the joint again on each (a Monte Carlo propagation, JCGM 101): their
+# spread is `k_std_geometry`, and `k_std` combines both in quadrature.
 
 # %%
-config = {"measurement": {"rotations": "virtual point"}, "couplings": ["kramer"],
-          "grid": {"fmin": 100.0, "fmax": 3500.0, "df": 4.0}}
+config = {"couplings": ["kramer"], "grid": {"fmin": 100.0, "fmax": 3500.0, "df": 4.0}}
 with warnings.catch_warnings(record=True) as caught:
     warnings.simplefilter("always")
-    r = pipeline.compute(config, raw=False)
+    r = pipeline.compute(config, raw=False, budget=True)
 for w in caught:  # the modal fit's notes, and the joint identification's verdict
     print(f"{w.category.__name__}: {str(w.message)[:150]}")
 meas = r.summary["measurement"]
@@ -288,33 +306,57 @@ pd.DataFrame({f"{hub} {kind}": {"chi band": s["chi_band"], "eps band": s["eps_ba
 
 # %%
 pair = r.summary["joint"]["pairs"][0]
-z = (pair["k"] - pair["k_true"]) / pair["k_std"]
 print(f"rotations: {meas['rotations']}")
 print(f"k = {pair['k']:.5g} +- {pair['k_std']:.2g} N m/rad (true {pair['k_true']:.5g}): "
-      f"error {pair['k_error_pct']:+.2f} %, {z:.0f} standard errors")
+      f"error {pair['k_error_pct']:+.3f} %")
+print(f"    error bar: noise {pair['k_std_noise']:.3g}, geometry {pair['k_std_geometry']:.3g}, "
+      f"total {pair['k_std']:.3g}; error / total = {pair['k_z']:+.2f}; "
+      f"error / noise part alone = {(pair['k'] - pair['k_true']) / pair['k_std_noise']:+.1f}")
 print(f"c = {pair['c']:.4g} +- {pair['c_std']:.2g} N m s/rad (true {pair['c_true']:.4g})")
-print("identifiable:", pair["identifiable"], "-", pair["reason"])
+print(f"coupled FRAC min {r.summary['frac_min']:.4f}, natural frequencies within "
+      f"{r.summary['natural_frequency_error_max_pct']:.3f} %")
 
 # %%
-# Check: the bench errors are flagged by every consistency indicator, and the joint is
-# declared not identifiable (not silently reported with error bars that do not cover it).
+# Check: the default bench meets issue 13's targets, and the joint's error bar (noise and
+# geometry) covers the truth.
 assert meas["rotations"] == "virtual point"
-assert all(not s["consistent"] for side in vp.values() for per in side.values()
-           for s in per.values())
-assert pair["identifiable"] is False
-assert abs(pair["k_error_pct"]) < 5  # still close: the VPT is not useless, it is biased
+assert r.summary["frac_min"] >= 0.99 and r.summary["natural_frequency_error_max_pct"] <= 0.5
+assert abs(pair["k_error_pct"]) < 5 and abs(pair["k_z"]) <= 2
+assert pair["k_std"] > pair["k_std_noise"]  # the geometry is the larger part here
 
 # %% [markdown]
-# **What this says, honestly.** The default bench errors (0.5 mm, 1°) bias the reconstructed
-# hub FRFs by a few percent. The joint's $k$ is still within about 1 % of the truth, but it
-# is many of its (noise-only) standard errors away from it, and the forward fit finds a
-# significant spurious *inertance* in the joint: the geometry errors leak the hub's large
-# torsional motion into the reconstructed DOFs, which looks like mass in the joint. fbslab
-# does not hide this: the consistency indicators of both hubs flag the layouts
-# (`consistent: False`), and the joint is reported **not identifiable** with the reason.
+# ### The error budget
 #
-# What to do on a real bench: see which side is flagged (sensors or impacts), re-measure
-# those positions and orientations, or propagate the geometric uncertainty (re-reduce the raw
-# data with drawn geometries, `vpt.reconstruct`; `benchmarks/vpt_budget.py` does it). The
-# error budget of `vpt_budget.py` says the geometry must be known to about 0.1 mm and 0.25°
-# for FRAC ≥ 0.99 of the coupled FRFs; noise and the known sensor masses cost nothing.
+# Which bench error costs what? The run switches each error on alone, then all together,
+# for the default bench and the issue's hand-made one, without noise and with the run's seeds
+# (so each row is the bias of that source alone) and without the modal fit (noise-free data
+# need none): the coupled natural-frequency shift, the worst FRAC of the coupled FRFs and the
+# joint's $k$ error. Geometric errors alone act on exact data as two constant 3×3 maps per hub,
+# $Y_{vp} = P\,Y\,Q^T$ with $P = T_u(\text{nominal})\,R_u(\text{true})$, so those rows cost
+# no new model solution (`path = maps`). `fbslab run` prints this table in its report (for all
+# three couplings); here, Kramer only.
+
+# %%
+display(Markdown(budget_table(r.summary)))
+
+# %%
+rows = {(b["bench"], b["source"]): b for b in r.budget}
+# Check: on the default bench every source alone keeps FRAC >= 0.99; on the issue's bench
+# several break it, the sensor positions most.
+assert all(b["frac_min"] >= 0.99 for (bench, _), b in rows.items() if bench == "default")
+worst = min((b["frac_min"], s) for (bench, s), b in rows.items() if bench == "issue" and s != "all")
+print("issue bench, worst single source:", worst)
+assert worst[0] < 0.99 and rows[("issue", "all")]["frac_min"] < 0.99
+
+# %% [markdown]
+# **What this says, honestly.** The virtual point is as good as the geometry the engineer
+# enters. With the default bench (machined sensor ring, guided hammer: 0.05 mm / 0.2° for the
+# sensors, 0.1 mm / 0.25° for the impacts) the coupled FRFs keep FRAC ≥ 0.99 and the joint is
+# within a fraction of a percent, with an error bar that covers it *because* it includes the
+# geometric part: the noise part alone is several times too small (the geometry biases $k$ more
+# than the noise scatters it). With the issue's hand-made bench (0.5 mm, 1°), the consistency
+# indicators flag the hubs, FRAC drops below 0.99 with most geometric sources alone (here,
+# Kramer only, three of the four; over `fbslab run`'s three couplings, all four), the sensor
+# positions worst: the hub's large torsional motion leaks into the reconstructed translations,
+# and the joint's $k$ moves by up to about 1 %. The local flexibility of the sensor mounts
+# costs about 0.1 % of $k$ and is not in the error bar (its size is not a stated uncertainty).

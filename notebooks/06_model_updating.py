@@ -124,6 +124,79 @@ assert abs(z.mean()) < 4 / np.sqrt(z.size)
 assert np.mean(np.abs(z) < 2) > 0.88
 
 # %% [markdown]
+# ## 2b. Modes fitted to noisy FRFs
+#
+# Above, the noise was put on the frequencies directly and its standard deviation was known.
+# In a test the frequencies come from a modal fit of noisy FRFs, and their standard errors
+# from the fit itself. The whole chain: the "real" chain is the same network with 2 % modal
+# (classical) damping, so that the fitted undamped frequencies $|\lambda_r|/2\pi$ are exactly
+# the eigenfrequencies of $(K, M)$ (the model form is exact); its FRFs are measured
+# virtually with 1 % noise (`RelativeRMSNoise`: complex Gaussian, std 1 % of each FRF's RMS;
+# force at DOF 0, responses at every DOF); `fbslab.modal.fit` fits the modes with their
+# standard errors (`natural_frequencies_std_hz`), and `ModalTarget.from_modal_model` turns
+# them into a target: the fitted frequencies weighted by those errors, paired with the
+# model's modes by MAC on the fitted shapes.
+
+# %%
+import warnings  # noqa: E402
+
+from fbslab import virtual  # noqa: E402
+from fbslab.modal import fit  # noqa: E402
+from fbslab.models import spring_network  # noqa: E402
+
+real = spring_network([1.0, 1.5, 0.8], [(0, 1, 3e4), (1, 2, 5e4)], ground=[(0, 8e4)],
+                      damping_ratio=0.02, name="chain")
+grid = virtual.frequency_grid(0.0, 70.0, 0.1)
+
+
+def fitted_target(seed):
+    H = virtual.measure(real, grid, inputs=["x0"], noise=virtual.RelativeRMSNoise(0.01),
+                        seed=seed)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the fit's notes on the residual, not needed here
+        mm = fit(H, band=(2.0, 68.0))
+    return mm, ModalTarget.from_modal_model(mm, pairing="mac")
+
+
+mm, target = fitted_target(0)
+display(pd.DataFrame({"true_hz": f_true, "fitted_hz": mm.natural_frequencies_hz,
+                      "std_hz": mm.natural_frequencies_std_hz,
+                      "z": (mm.natural_frequencies_hz - f_true) / mm.natural_frequencies_std_hz}))
+from_fit = update(fam, [target], start)
+display(from_fit.table())
+from_fit.table("modes")[["target_hz", "std_hz", "model_hz", "normalised", "mac"]]
+
+# %% [markdown]
+# Three frequencies for three stiffnesses: the updated model reproduces them exactly (no
+# degree of freedom is left, `dof` 0), so the reduced chi-square says nothing here. With more
+# modes than parameters (`benchmarks/updating_coverage.py`: a 6-DOF network measured as built
+# and with a known added mass, 12 modes for 8 springs) it checks the stated errors: about 1
+# when they and the model form are right. fbslab does **not** scale the covariance by it by
+# default (`update(..., scale_covariance=True)` does): the fit's errors are absolute, and with
+# few degrees of freedom the scaled errors would be noisy themselves (the benchmark, 4
+# degrees of freedom: 83 % of the truths within 2 scaled errors, 96 % within 2 unscaled
+# ones: Student's t with 4 degrees of freedom instead of a Gaussian). A model-form error
+# the family cannot represent is added to the fit's errors in quadrature with
+# `ModalTarget(..., model_rel_std=...)`.
+#
+# The z-scores over 12 measurements (each: new noise, new fit, new update):
+
+# %%
+zf = []
+for seed in range(1, 13):
+    res = update(fam, [fitted_target(seed)[1]], start)
+    zf.append([np.log(res.values[n] / true[n]) / (res.std[n] / res.values[n]) for n in names])
+zf = np.array(zf)
+print(f"z-scores from fitted modes: mean {zf.mean():+.3f}, std {zf.std(ddof=1):.3f}, "
+      f"within 2 std: {100 * np.mean(np.abs(zf) < 2):.1f} % of {zf.size}")
+
+# %%
+# Check: the fit's standard errors carry through the updating: 36 z-scores, at least 30
+# within 2 std (binomial with p = 0.954: fewer has probability 0.1 %), none beyond 4.
+assert np.sum(np.abs(zf) < 2) >= 30
+assert np.all(np.abs(zf) < 4)
+
+# %% [markdown]
 # ## 3. The paper's Table 3
 #
 # Notebook 04 showed that fbslab's reducer, with the brief's stiffnesses and gear geometry

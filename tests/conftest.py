@@ -116,3 +116,30 @@ def coupling_tol(assembled, subsystems, freq, cond_interface, H_assembled=None):
     yc_max = np.abs(Hc).max(axis=(1, 2))
     amplification = (1.0 + k_sub) * np.asarray(cond_interface) * y_max / yc_max
     return roundoff_tol(k_asm + amplification, assembled.n_dof)
+
+
+# ----------------------------------------------------------------------------- the CLI
+def run_cli(argv, capsys):
+    """Run ``fbslab`` (:func:`fbslab.cli.main`) in-process on ``argv`` (any items, passed as
+    ``str``); returns ``(exit code, stdout, stderr)``."""
+    from fbslab.cli import main
+
+    code = main([str(a) for a in argv])
+    cap = capsys.readouterr()
+    return code, cap.out, cap.err
+
+
+def cli_ok(argv, capsys):
+    """Run ``fbslab`` on ``argv``, assert exit code 0 (showing stderr otherwise); stdout."""
+    code, out, err = run_cli(argv, capsys)
+    assert code == 0, err
+    return out
+
+
+def cli_fail(argv, capsys):
+    """Run ``fbslab`` on ``argv``, assert the failure contract of DESIGN.md (exit code 2 and
+    exactly one stderr line starting ``error:``); that line."""
+    code, _, err = run_cli(argv, capsys)
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and lines[0].startswith("error:"), (code, lines)
+    return lines[0]

@@ -10,6 +10,8 @@ import h5py
 import numpy as np
 import pytest
 from _pyuff_files import pyuff_records, write_pyuff
+from conftest import cli_fail as fail
+from conftest import cli_ok as ok
 
 from fbslab import FRF, virtual
 from fbslab.cli import main
@@ -44,20 +46,6 @@ def case(tmp_path_factory):
                 write_pyuff(d / f"{name}_{q}{'_b' if binary else ''}.uff", sets)
             Y.write(d / f"{name}_{q}.h5")
     return d, known
-
-
-def ok(argv, capsys):
-    code = main([str(a) for a in argv])
-    cap = capsys.readouterr()
-    assert code == 0, cap.err
-    return cap.out
-
-
-def fail(argv, capsys):
-    code = main([str(a) for a in argv])
-    err = capsys.readouterr().err.strip().splitlines()
-    assert code == 2 and len(err) == 1 and err[0].startswith("error:"), err
-    return err[0]
 
 
 def _close_ascii(got, want):

@@ -8,10 +8,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import coupling_tol
+from conftest import coupling_tol, run_cli
 
 from fbslab import FRF, Joint, LumpedModel, assemble
-from fbslab.cli import main
 from fbslab.coupling import couple
 
 FREQ = np.linspace(1.0, 120.0, 60)
@@ -58,12 +57,6 @@ def assert_exact(H: FRF, models, assembled, interfaces) -> None:
     yc = np.abs(assembled.frf(FREQ).data).max(axis=(1, 2))
     err = np.abs(H.data - ref).reshape(FREQ.size, -1).max(axis=1)
     assert np.all(err <= coupling_tol(assembled, models, FREQ, cond) * yc)
-
-
-def run_cli(argv, capsys):
-    code = main(argv)
-    cap = capsys.readouterr()
-    return code, cap.out, cap.err
 
 
 def test_couple_three_files_rigid_and_joint(tmp_path, files, models, capsys):

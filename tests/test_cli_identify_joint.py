@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from conftest import cli_fail as run_fail
 
 from fbslab import FRF, virtual
 from fbslab.cli import main
@@ -34,14 +35,6 @@ def args(d, *extra, out="JOINT.json"):
     return ["identify-joint", "--coupled", str(d / "AB.h5"), "--sub", str(d / "A.h5"),
             "--sub", str(d / "B.h5"), "--interface", "A.theta22=B.theta31",
             "-o", str(d / out), *extra]
-
-
-def run_fail(argv, capsys):
-    code = main(argv)
-    err = capsys.readouterr().err.strip().splitlines()
-    assert code == 2
-    assert len(err) == 1 and err[0].startswith("error:"), err
-    return err[0]
 
 
 def test_identify_joint_writes_joint_json(files, capsys):

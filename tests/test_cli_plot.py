@@ -10,9 +10,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import cli_fail as fail
+from conftest import cli_ok as ok
 
 from fbslab import FRF
-from fbslab.cli import main
 from fbslab.io.text import read_complex_column, read_complex_columns
 from fbslab.io.uff import ASCII_RTOL
 from fbslab.plot.frf import Curve, noise_floor
@@ -23,20 +24,6 @@ BEAM = Path(__file__).resolve().parent / "data" / "pyuff-beam"
 needs_beam = pytest.mark.skipif(not BEAM.is_dir(), reason="pyuff-beam data not present")
 #: peaks of the beam's bending modes (README of the data set), Hz
 BEAM_PEAKS = [51.5, 142.0, 279.0, 460.0, 687.0, 959.0]
-
-
-def ok(argv, capsys):
-    code = main([str(a) for a in argv])
-    cap = capsys.readouterr()
-    assert code == 0, cap.err
-    return cap.out
-
-
-def fail(argv, capsys):
-    code = main([str(a) for a in argv])
-    err = capsys.readouterr().err.strip().splitlines()
-    assert code == 2 and len(err) == 1 and err[0].startswith("error:"), err
-    return err[0]
 
 
 def png_size(path):

@@ -655,3 +655,92 @@ def test_write_streaming_is_all_or_nothing(tmp_path):
             write_streaming(path, f, ["a", "b"], ["x", "y", "z"], "mobility", blocks)
         np.testing.assert_array_equal(FRF.read(path).data, data)  # untouched
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.h5"]
+
+
+# ============================================================================ shared kernels
+def _stack_with_singular_values(rng, s: np.ndarray) -> np.ndarray:
+    """Complex matrices ``U diag(s) V^H`` (random unitary U, V) per row of ``s`` (..., n)."""
+    n = s.shape[-1]
+
+    def unitary(shape):
+        q, _ = np.linalg.qr(rng.standard_normal(shape) + 1j * rng.standard_normal(shape))
+        return q
+
+    U, V = unitary((*s.shape[:-1], n, n)), unitary((*s.shape[:-1], n, n))
+    return (U * s[..., None, :]) @ np.conj(np.swapaxes(V, -1, -2))
+
+
+def test_kernels_condition_number_and_singular_limit():
+    from fbslab.coupling import line_cond, singular_limit
+
+    rng = np.random.default_rng(31)
+    n = 4
+    s = np.sort(10.0 ** rng.uniform(-6, 2, (2, 5, n)), axis=-1)[..., ::-1].copy()
+    s[1, 2, -1] = 0.0  # a rank-deficient line
+    A = _stack_with_singular_values(rng, s)
+    c = line_cond(A)
+    exact = s[..., 0] / np.where(s[..., -1] > 0, s[..., -1], np.nan)
+    good = np.isfinite(exact)
+    # the SVD's singular values err by ~ n eps s_max: cond by roundoff_tol(cond, n) relative
+    assert np.all(np.abs(c[good] / exact[good] - 1) <= roundoff_tol(exact[good], n) * 10)
+    assert c[1, 2] >= singular_limit(n)  # numerically singular by the shared policy
+    assert c.shape == (2, 5)
+    assert singular_limit(n) == 1.0 / (n * np.finfo(float).eps)
+    assert np.array_equal(line_cond(np.zeros((3, 2, 0))), np.ones(3))
+
+
+def test_kernels_inverses_solves_and_their_singular_line_policies():
+    from fbslab.coupling import inv_lines, line_cond, pinv_lines, solve_lines
+
+    rng = np.random.default_rng(32)
+    n = 3
+    s = np.sort(10.0 ** rng.uniform(-3, 1, (6, n)), axis=-1)[:, ::-1].copy()
+    A = _stack_with_singular_values(rng, s)
+    A[4] = 0.0  # exactly singular: LAPACK meets a zero pivot
+    cond = line_cond(A)
+    good = cond < 1e8
+    eye = np.eye(n)
+    tol = roundoff_tol(cond[good], n)[:, None, None] * 10
+    # a mask: inverses on the good lines, NaN on the others
+    X = inv_lines(A, good)
+    assert np.all(np.isnan(X[~good]))
+    assert np.all(np.abs(X[good] @ A[good] - eye) <= tol)
+    # no mask and a zero pivot: the pseudo-inverse on every line (the inverse on the good ones)
+    X = inv_lines(A)
+    assert np.all(np.abs(X[good] @ A[good] - eye) <= tol)
+    assert np.array_equal(X[4], np.zeros((n, n)))  # pinv(0) = 0
+    B = rng.standard_normal((6, n, 2)) + 0j
+    Xs = solve_lines(A, B)
+    assert np.array_equal(Xs[4], np.zeros((n, 2)))
+    ref = np.linalg.solve(A[good], B[good])
+    scale = np.abs(ref).max(axis=(1, 2), keepdims=True)
+    assert np.all(np.abs(Xs[good] - ref) <= tol * scale)
+    # tall blocks: the least-squares solution operator, (n, m)
+    T = rng.standard_normal((6, 5, n)) + 1j * rng.standard_normal((6, 5, n))
+    P = pinv_lines(T, good)
+    assert P.shape == (6, n, 5) and np.all(np.isnan(P[~good]))
+    ct = line_cond(T[good])
+    assert np.all(np.abs(P[good] @ T[good] - eye) <= roundoff_tol(ct, 5)[:, None, None] * 10)
+
+
+def test_couple_interface_kernel_forms_agree_and_batch_over_groups():
+    """The solved and the explicit-inverse forms of the interface kernel agree (two backward-
+    stable evaluations of the same formula), with a group axis in front of the lines."""
+    from fbslab.coupling import couple_interface, line_cond
+
+    rng = np.random.default_rng(33)
+    G, f, n = 3, 7, 2
+    Y = rng.standard_normal((G, f, 2 * n, 2 * n)) + 1j * rng.standard_normal((G, f, 2 * n, 2 * n))
+    Y = Y + np.swapaxes(Y, -1, -2)
+    Z = rng.standard_normal((G, f, n, n)) + 1j * rng.standard_normal((G, f, n, n))
+    YC = couple_interface(Y, Z)
+    YC2, GO, YS, L, D = couple_interface(Y, Z, inverse=True)
+    assert YC.shape == YC2.shape == (G, f, 2 * n, 2 * n)
+    kappa = line_cond(np.eye(n) + Z @ YS)
+    scale = np.abs(Y).max(axis=(-1, -2)) * (1 + np.abs(D).max(axis=(-1, -2))
+                                            * np.abs(GO).max(axis=(-1, -2)))
+    err = np.abs(YC - YC2).max(axis=(-1, -2))
+    assert np.all(err <= roundoff_tol(kappa, 2 * n) * 10 * scale)
+    # each group equals its own unbatched call (the same operations, to round-off)
+    err1 = np.abs(couple_interface(Y[1], Z[1]) - YC[1]).max(axis=(-1, -2))
+    assert np.all(err1 <= roundoff_tol(kappa[1], 2 * n) * 10 * scale[1])

@@ -9,6 +9,7 @@ cross-check uses ``fbslab.coupling.couple`` (an independent LM-FBS implementatio
 from __future__ import annotations
 
 import json
+import math
 import warnings
 
 import numpy as np
@@ -195,8 +196,10 @@ def test_first_order_variance_matches_monte_carlo(method):
     S = np.array(samples)
     mc = np.mean(np.abs(S - d0.Z[None]) ** 2, axis=0)
     idx = np.arange(len(J))
-    ratio = mc[:, idx, idx] / d0.var[:, idx, idx]
+    ratio = mc[:, idx, idx] / d0.Z_var[:, idx, idx]
     assert np.all(np.abs(ratio - 1) < 0.3), ratio  # MC sd of the ratio ~ 8 %
+    with pytest.warns(DeprecationWarning, match="Z_var"):  # the former name, one release
+        assert d0.var is d0.Z_var
 
 
 # ============================================================================ with noise
@@ -238,7 +241,7 @@ def test_network_one_percent_noise_forward():
         assert np.all(np.abs(est.k / kt - 1) < 0.05)
         assert np.all(np.abs(est.c / ct - 1) < 0.3)
         assert np.all(np.abs(est.k / kt - 1) < 4 * est.k_std / kt)
-        assert est.info["residual_variance"] == pytest.approx(1.0, abs=0.15)
+        assert est.info.residual_variance == pytest.approx(1.0, abs=0.15)
 
 
 @pytest.mark.slow
@@ -266,9 +269,9 @@ def test_bootstrap_standard_errors():
     YC, YA, YB = noisy(case, RED_FREQ, 3)
     est = quiet(identify_joint, YC, [YA, YB], pairs_of(J), errors="bootstrap", bootstrap=12,
                 seed=1)
-    bs = est.info["bootstrap"]
-    assert bs["n"] == 12 and bs["failed"] == 0
-    assert np.array_equal(est.k_std, bs["std"]["k"])
+    bs = est.info.bootstrap
+    assert bs.n == 12 and bs.failed == 0
+    assert np.array_equal(est.k_std, bs.std["k"])
     prof = quiet(identify_joint, YC, [YA, YB], pairs_of(J))
     assert 0.3 < est.k_std[0] / prof.k_std[0] < 3
     again = quiet(identify_joint, YC, [YA, YB], pairs_of(J), errors="bootstrap", bootstrap=12,
@@ -314,7 +317,7 @@ def test_extended_interface_rank_deficiency_names_the_dofs():
     est = quiet(identify_joint, YC, [YA, YB], pairs_of(case[3]), method="extended",
                 use_interface=False)
     assert rel(est.k, [case[3][0].k]) < 1e-6
-    assert "A.theta22" not in est.info["direct"]["responses_A_side"]
+    assert "A.theta22" not in est.info.direct["responses_A_side"]
 
 
 def test_condition_numbers_reported():
@@ -333,9 +336,33 @@ def test_band_is_respected_and_default_band_inside_data():
     YC, YA, YB = noisy(case, RED_FREQ, 1)
     est = quiet(identify_joint, YC, [YA, YB], pairs_of(case[3]), band=(100.0, 2000.0))
     assert est.band[0] >= 100 and est.band[1] <= 2000
-    assert est.info["band_source"] == "given"
+    assert est.info.band_source == "given"
     est = quiet(identify_joint, YC, [YA, YB], pairs_of(case[3]))
     assert RED_FREQ[0] <= est.band[0] < est.band[1] <= RED_FREQ[-1]
+
+
+def test_diagnostics_are_typed_and_the_dict_access_is_a_deprecated_alias():
+    case = reducer_case("kramer")
+    YC, YA, YB = noisy(case, RED_FREQ, 1)
+    est = quiet(identify_joint, YC, [YA, YB], pairs_of(case[3]), band=(100.0, 2000.0))
+    info = est.info
+    assert isinstance(info.forward.cost, float) and info.forward.dof > 0
+    assert info.forward.n_lines == est.freq.size and info.bootstrap is None
+    # the JSON form of every record is plain JSON, nested records included
+    d = json.loads(json.dumps(info.forward.to_dict()))
+    assert d["cost"] == pytest.approx(info.forward.cost) and d["eiv"] is True
+    # the former dict interface, for one release: same values, a DeprecationWarning
+    with pytest.warns(DeprecationWarning, match=r"\.band_source"):
+        assert info["band_source"] == "given"
+    with pytest.warns(DeprecationWarning):
+        assert info.forward.get("dof") == info.forward.dof
+    assert "converged" in info and "rank" not in info  # None: not applicable, as absent keys
+    with pytest.raises(KeyError), pytest.warns(DeprecationWarning):
+        info["no such key"]
+    # to_dict of the estimate (JOINT.json) reads the typed fields
+    out = est.to_dict()
+    assert out["band_source"] == "given" and out["converged"] == info.converged
+    assert "rank" not in out and "bootstrap" not in out
 
 
 def test_noise_variance_sources():
@@ -630,6 +657,144 @@ def test_stiff_joint_fit_does_not_stop_short():
     YB = virtual.measure(B, freq, b, b, nz, seed=2000)
     est = quiet(identify_joint, YC, [YA, YB], pairs_of(J))
     kt = np.array([j.k for j in J])
-    assert est.info["converged"]
+    assert est.info.converged
     assert np.all(np.abs(est.k - kt) < 3 * est.k_std), (est.k / kt - 1, est.k_std / kt)
     assert est.adequacy.adequate and np.all(est.identifiable)
+
+
+def test_constrained_fits_hold_their_parameters_and_bound_the_optimum():
+    """The batched outer Levenberg-Marquardt (fbslab._lm) with held parameters (the profile
+    likelihood's constrained fits): a held parameter stays exactly at its start; held at the
+    optimum, the fit returns to the optimum's cost; held off it by delta (in log k), the cost
+    rises by about ``(delta / sd)^2 s^2 / 2``, the quadratic model of the likelihood
+    (Seber & Wild 1989, eq. 5.24); its cubic term is O(sd) (sd ~ 0.24 % here), the bound 10 %."""
+    from fbslab.joint import ParamSpec
+    from fbslab.joint.forward import forward_fit, profile_fits
+
+    case = reducer_case("kramer")
+    YC, YA, YB = noisy(case, RED_FREQ, 2)
+    est = quiet(identify_joint, YC, [YA, YB], pairs_of(case[3]), band=(100.0, 2000.0))
+    data = prepare(YC, [YA, YB], pairs_of(case[3]), band=(100.0, 2000.0))
+    spec = ParamSpec(data.n, "kc")
+    fr = quiet(forward_fit, data, spec, np.array(est.info.u))
+    sd = float(np.sqrt(fr.cov_u[0, 0]))
+    delta = 2 * sd
+    starts = np.array([fr.u, fr.u + [delta, 0.0], fr.u - [delta, 0.0]])
+    fixed = np.zeros(starts.shape, bool)
+    fixed[:, 0] = True
+    cost, u, conv = profile_fits(data, spec, fr.u, fr.Y_fit, starts, fixed, iters=12)
+    assert np.all(conv)
+    assert np.array_equal(u[:, 0], starts[:, 0])  # held exactly
+    s2 = fr.residual_variance
+    tol = 1e-4 * data.freq.size  # the constrained fits' nuisance tolerance, per line
+    assert abs(cost[0] - fr.info.cost) <= tol
+    rise = 2 * (cost[1:] - fr.info.cost) / s2   # likelihood-ratio statistic, ~ (delta/sd)^2
+    assert np.all(np.abs(rise / (delta / sd) ** 2 - 1) < 0.1), rise
+
+
+# ============================================================================ geometric verdicts
+def test_inertance_steps_are_the_wald_form_of_the_score_test():
+    """The one-step inertance and its noise std reproduce the score statistic,
+    ``T = (m / std)^2`` (partitioned inverse of the Gauss-Newton matrix), and a real inertance
+    of 0.02 kg is estimated by that step to within a few of its standard errors."""
+    case = small_case(5e4, m=0.02)
+    YC, YA, YB = small_measure(case, 0.01)
+    est = quiet(identify_joint, YC, [YA, YB], pairs_of(case[3]))
+    for v in est.verdicts:
+        # the same S and g, solved by lstsq (score) and by pinv (step): they agree to the
+        # round-off of the scaled (O(1) parameters) Gauss-Newton matrix, far below 1e-6
+        assert (v.inertance_estimate / v.inertance_std) ** 2 == pytest.approx(
+            v.inertance_score, rel=1e-6)
+    v = est.verdicts[0]
+    assert abs(v.inertance_estimate - 0.02) < 0.25 * 0.02  # one linearised step from m = 0
+    # the k shift of that step is the kc fit's bias that the kcm fit removes
+    kcm = quiet(identify_joint, YC, [YA, YB], pairs_of(case[3]), model="kcm")
+    assert v.inertance_k_shift == pytest.approx(kcm.k[0] - est.k[0], rel=0.25)
+    assert abs(est.verdicts[1].inertance_estimate) < 4 * est.verdicts[1].inertance_std
+    ex = est.adequacy.extra
+    assert len(ex["inertance_estimate"]) == 2 and np.asarray(ex["inertance_cov"]).shape == (2, 2)
+    json.dumps(est.to_dict(), allow_nan=False)
+
+
+def _verdict(m, m_std, kind=None, reason=None, k_shift=1e3):
+    from fbslab.joint import PairVerdict
+
+    T = (m / m_std) ** 2
+    from scipy import special
+
+    p = float(special.chdtrc(1, T))
+    if kind is None and p < 1e-4:
+        kind, reason = "inertance", "the kc model does not fit this joint: ..."
+    return PairVerdict("A.1", "B.2", reason is None, reason, 0.01, 0.01, 1.0, (0.9, 1.1),
+                       1e4, 1e4, T, p, inertance_estimate=m, inertance_std=m_std,
+                       inertance_k_shift=k_shift, reason_kind=kind)
+
+
+def test_geometric_verdicts_against_the_exact_t_test():
+    """The total-variance test of an inertance against its exact reference: z = m /
+    sqrt(V_n + V_g), Student's t with the Welch-Satterthwaite dof (GUM G.2b) of V_g's n - 1;
+    an inertance that the geometric spread explains is no longer flagged, one far beyond it
+    still is, other reasons are kept, and no spread gives back the noise-only verdict."""
+    from scipy import stats
+
+    from fbslab.joint import geometric_verdicts
+
+    rng = np.random.default_rng(0)
+    draws = rng.standard_normal((10, 1))
+    draws = 2.5 * (draws - draws.mean()) / draws.std(ddof=1)  # sample std exactly 2.5
+    k, ks = np.array([5e4]), np.array([84.0])
+    v = _verdict(8.0, 1.1)   # 7.3 noise stds: flagged against noise only
+    assert not v.identifiable
+    (g,), _ = geometric_verdicts([v], None, k, ks, draws)
+    vt = 1.1**2 + 2.5**2
+    nu = vt**2 / (2.5**4 / 9)
+    z = 8.0 / math.sqrt(vt)
+    assert g.geometry["inertance_z"] == pytest.approx(z, rel=1e-12)
+    assert g.geometry["dof"] == pytest.approx(nu, rel=1e-12)
+    assert g.geometry["inertance_p"] == pytest.approx(2 * stats.t.sf(z, nu), rel=1e-10)
+    assert g.identifiable and g.reason is None and g.judged_against == "noise+geometry"
+    assert g.geometry["noise_only"]["identifiable"] is False
+    # a real inertance, 20 total stds: still flagged, the reason says against what
+    (g,), _ = geometric_verdicts([_verdict(55.0, 1.1)], None, k, ks, draws)
+    assert not g.identifiable and g.reason_kind == "inertance" and "geometric" in g.reason
+    # significant but immaterial: the k shift it explains is 0.9 total std of k
+    (g,), _ = geometric_verdicts([_verdict(55.0, 1.1, k_shift=75.6)], None, k, ks, draws)
+    assert g.identifiable and g.geometry["inertance_significant"]
+    assert g.geometry["k_shift_in_std"] == pytest.approx(0.9, rel=1e-12)
+    # a model other than kc: no inertance verdict
+    (g,), _ = geometric_verdicts([_verdict(55.0, 1.1)], None, k, ks, draws, model_requested="kcm")
+    assert g.identifiable
+    # zero spread: the normal test of the noise alone
+    (g,), _ = geometric_verdicts([v], None, k, ks, np.zeros((10, 1)))
+    assert g.geometry["inertance_p"] == pytest.approx(2 * stats.norm.sf(8.0 / 1.1), rel=1e-10)
+    assert not g.identifiable
+    # a rigid-joint reason is kept; an imprecise total k is a reason of its own
+    rig = _verdict(0.0, 1.0, kind="rigid", reason="the data do not reject a rigid joint")
+    (g,), _ = geometric_verdicts([rig], None, k, ks, draws)
+    assert not g.identifiable and g.reason_kind == "rigid"
+    (g,), _ = geometric_verdicts([_verdict(0.0, 1.0)], None, k, np.array([0.6 * 5e4]), draws)
+    assert not g.identifiable and g.reason_kind == "imprecise" and "60 %" in g.reason
+    # fewer than 2 usable draws: nothing to judge by, the noise verdict stays
+    (g,), _ = geometric_verdicts([v], None, k, ks, np.full((10, 1), np.nan))
+    assert not g.identifiable and g.reason == v.reason
+
+
+def test_geometric_verdicts_joint_test_of_two_pairs():
+    """Two pairs: the joint statistic m^T (C_n + C_g)^+ m against F(2, nu_min) * 2."""
+    from scipy import stats
+
+    from fbslab.joint import Adequacy, geometric_verdicts
+
+    rng = np.random.default_rng(1)
+    d = rng.standard_normal((10, 2)) * [2.0, 3.0]
+    vs = [_verdict(3.0, 1.0), _verdict(-2.0, 1.5)]
+    ad = Adequacy(1.0, 100.0, 0.5, "given", True, 10.0, 1e-3, "kc", "kc",
+                  extra={"inertance_estimate": [3.0, -2.0],
+                         "inertance_cov": [[1.0, 0.2], [0.2, 2.25]]})
+    out, ad2 = geometric_verdicts(vs, ad, np.array([1e4, 1e4]), np.array([10.0, 10.0]), d, d)
+    m = np.array([3.0, -2.0])
+    C = np.array([[1.0, 0.2], [0.2, 2.25]]) + np.cov(d.T, ddof=1)
+    T = m @ np.linalg.solve(C, m)
+    nu = min(o.geometry["dof"] for o in out)
+    assert ad2.extra["inertance_p_geometry"] == pytest.approx(stats.f.sf(T / 2, 2, nu), rel=1e-8)
+    assert ad2.inertance_p == ad.inertance_p  # the noise-only figures stay

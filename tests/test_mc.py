@@ -88,6 +88,30 @@ def test_aggregate_against_exact_counts():
     assert mode["abs_difference_max_pct"] == 4.0 and mode["difference_pct"]["mean"] == 1.5
 
 
+def test_aggregate_coverage_of_the_total_and_of_the_noise_part():
+    """A virtual-point run's k_std is the total of a noise and a geometric part: the coverage
+    is of the total, the noise part's coverage and the identifiable share are reported too."""
+    mcc = mc.load_mc_config({"mc": {"scatter": {}}})
+    tag = "joint[a=b]"
+    # |k - 100| = 1, 3, 5 with noise std 1 and geometry std 2 (total sqrt(5) = 2.236):
+    # total z = 0.45, 1.34, 2.24 -> 2 of 3 within 2 std; noise z = 1, 3, 5 -> 1 of 3
+    results = {}
+    for i, (k, ident) in enumerate([(101.0, True), (97.0, True), (105.0, False)]):
+        r = _fake_result(i, k, math.sqrt(5.0), 1.0)
+        r["row"].update({f"{tag}.k_std_noise": 1.0, f"{tag}.k_std_geometry": 2.0,
+                         f"{tag}.identifiable": ident})
+        results[i] = r
+    s = mc.aggregate(mc.McResult(mcc, 3, results, "test"))
+    pair = s["joint"]["pairs"][0]
+    assert pair["k"]["coverage_2std"] == pytest.approx(2 / 3, rel=1e-15)
+    assert pair["k"]["coverage_2std_noise_only"] == pytest.approx(1 / 3, rel=1e-15)
+    assert pair["k"]["runs_with_geometry"] == 3 and pair["c"]["runs_with_geometry"] == 0
+    assert pair["k"]["std_geometry_pct"]["p50"] == pytest.approx(2.0, rel=1e-15)
+    assert pair["identifiable_share"] == pytest.approx(2 / 3, rel=1e-15)
+    report = mc._report(mc.McResult(mcc, 3, results, "test"), s, {"histograms": "h.png"})
+    assert "noise part" in report and "67 %" in report
+
+
 # --------------------------------------------------------------------------- bad input
 @pytest.mark.parametrize("args, toml, match", [
     (["--runs", "0"], None, "--runs"),

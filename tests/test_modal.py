@@ -120,7 +120,7 @@ def test_own_lsfd_agrees_with_sdypy_get_constants(net, noisy_fit):
     from sdypy import EMA
 
     frf, mm = noisy_fit
-    assert mm.info["lsfd_sdypy_vs_own"] < 1e-9
+    assert mm.info.lsfd_sdypy_vs_own < 1e-9
     f = FREQ[:200]
     H = frf.data[:200].reshape(200, -1)
     m = EMA.Model(H.T, f, lower=f[0], upper=f[-1], pol_order_high=2, frf_form="receptance")
@@ -171,7 +171,7 @@ def test_pitfall_lscf_damping_biased_low_under_noise(net, noisy_fit):
     here: its mean damping error is +3 %)."""
     frf, _ = noisy_fit
     mm = fit(frf, estimator="lscf")
-    lscf = np.array([complex(*p) for p in mm.info["lscf_poles"]])
+    lscf = np.array([complex(*p) for p in mm.info.lscf_poles])
     lscf = lscf[np.argsort(np.abs(lscf))]
     z_lscf = -lscf.real / np.abs(lscf)
     err_lscf = z_lscf / ZETA - 1
@@ -398,11 +398,11 @@ def test_n_modes_keeps_the_modes_that_explain_most_and_reports_the_rest(net, noi
     dropped = [c for c in mm.stabilisation.clusters if "n_modes" in c.reason]
     # ranked by their evidence in the data (RSS drop in noise variances), not by population
     assert min(c.evidence for c in picked) >= max(c.evidence for c in dropped)
-    ev_full = dict(zip(np.round(full.frequencies_hz), full.info["evidence"]))
+    ev_full = dict(zip(np.round(full.frequencies_hz), full.info.evidence))
     top4 = sorted(ev_full, key=ev_full.get)[-4:]
     np.testing.assert_allclose(np.sort(np.round(mm.frequencies_hz)), np.sort(top4))
     # the others stay in the model as residual poles: the fit is as good as the full one
-    assert mm.info["relative_rms_misfit"] < 1.05 * full.info["relative_rms_misfit"]
+    assert mm.info.relative_rms_misfit < 1.05 * full.info.relative_rms_misfit
     with pytest.raises(FitError, match="11 asked"):
         fit(frf, n_modes=11)
 
@@ -540,7 +540,7 @@ def test_ghost_poles_of_a_hidden_subnetwork_are_residual_poles_not_modes():
     mm = fit(measure(net, freq, outputs, inputs))
     np.testing.assert_allclose(mm.poles, seen[np.argsort(np.abs(seen))], rtol=1e-8)
     f_hidden = np.sort(np.abs(hidden)) / (2 * np.pi)
-    np.testing.assert_allclose(mm.info["residual_poles_lscf_hz"], f_hidden, rtol=1e-4)
+    np.testing.assert_allclose(mm.info.residual_poles_lscf_hz, f_hidden, rtol=1e-4)
     ghosts = [c for c in mm.stabilisation.rejected if c["reason"].startswith("insignificant")]
     np.testing.assert_allclose(sorted(c["frequency_hz"] for c in ghosts), f_hidden, rtol=1e-4)
     # the ghosts stay in the model: the measured block is regenerated to round-off
@@ -553,7 +553,7 @@ def test_pseudo_poles_kept_for_a_mode_just_outside_the_band(net):
     # pseudo-poles of both edges pay for their parameters, and the in-band poles are exact
     frf = measure(net, FREQ, inputs=INPUTS)
     mm = fit(frf, band=(100.0, 2000.0))
-    test = mm.info["pseudo_pole_test"]
+    test = mm.info.pseudo_pole_test
     assert test["lower"]["keep"] and test["upper"]["keep"]
     assert test["upper"]["gain"] > 1e6 * test["upper"]["penalty"]
     lam = true_poles(net)
@@ -579,11 +579,11 @@ def test_pseudo_poles_dropped_under_noise_when_no_mode_is_near_the_edges():
         frf = measure(A, freq, inputs=["A.x1", "A.x2", "A.theta22"],
                       noise=RelativeRMSNoise(0.01), seed=seed)
         mm = fit(frf)
-        test = mm.info["pseudo_pole_test"]
+        test = mm.info.pseudo_pole_test
         assert not test["upper"]["keep"] and test["upper"]["gain"] < test["upper"]["penalty"]
         assert mm.n_modes == fn.size == 6
         # no pseudo-pole left in the model (residual poles: only insignificant LSCF clusters)
-        assert mm.residual_poles.size == len(mm.info["residual_poles_lscf_hz"])
+        assert mm.residual_poles.size == len(mm.info.residual_poles_lscf_hz)
         ef.append(np.abs(mm.frequencies_hz / fn - 1).max())
         ez.append(np.abs(mm.damping_ratios / zt - 1).max())
     # measured: f within 9e-5, zeta within 1.9e-3 (with the pseudo-poles: 1.7e-4, 4.8e-3)
@@ -682,7 +682,7 @@ def test_close_pairs_half_percent_apart(twins, inputs):
     assert np.unique(k).size == 6
     assert np.abs(mm.frequencies_hz[k] / fn - 1).max() < 5e-4
     assert np.abs(mm.damping_ratios[k] / zt - 1).max() < 0.10
-    assert mm.info["relative_rms_misfit"] < 1.1 * 0.01  # at the noise level
+    assert mm.info.relative_rms_misfit < 1.1 * 0.01  # at the noise level
 
 
 @pytest.mark.parametrize("n_in", [1, 2])
@@ -716,7 +716,7 @@ def test_reducer_double_roots_both_reported():
     np.testing.assert_allclose(mm.frequencies_hz, fn, rtol=5e-4)
     assert sum(abs(f - 650.02) < 0.1 for f in mm.frequencies_hz) == 2
     assert sum(abs(f - 970.02) < 0.1 for f in mm.frequencies_hz) == 2
-    assert mm.info["multiplicity"].count(2) == 2
+    assert mm.info.multiplicity.count(2) == 2
     # the two shapes of a double root are independent (MAC well below 1)
     i650 = np.flatnonzero(np.abs(mm.frequencies_hz - 650.02) < 0.1)
     R1, R2 = (mm.residues[:, :, k].ravel() for k in i650)
@@ -748,7 +748,7 @@ def test_real_measured_free_free_beam():
     peaks = np.array([51.5, 142.0, 279.0, 460.0, 687.0, 959.0])
     k = _nearest(mm.frequencies_hz, peaks)
     assert np.abs(mm.frequencies_hz[k] / peaks - 1).max() < 0.01
-    assert mm.info["relative_rms_misfit"] < 0.2
+    assert mm.info.relative_rms_misfit < 0.2
 
 
 def test_unresolved_pairs_are_warned_with_band_and_multiplicity(twins):
@@ -760,7 +760,7 @@ def test_unresolved_pairs_are_warned_with_band_and_multiplicity(twins):
         mm = fit(frf, max_order=6, min_orders=2)
     assert mm.n_modes == 3
     md = twins.modes().natural_frequencies_hz
-    bands = mm.info["unresolved"]
+    bands = mm.info.unresolved
     assert len(bands) == 3
     for b, pair in zip(bands, md.reshape(3, 2)):
         assert b["band_hz"][0] < pair[0] and pair[1] < b["band_hz"][1]

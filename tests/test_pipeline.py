@@ -11,7 +11,8 @@ from fbslab.cli import main
 from fbslab.errors import ConfigError, ValidationError
 from fbslab.pipeline import DEFAULT_CONFIG, compute, render, run_pipeline
 
-# the full default run (three couplings, figures) takes 10-30 s: every test that uses it is slow
+# the full default run (three couplings, virtual point with its error budget, figures) takes
+# 30-60 s: every test that uses it is slow
 slow = pytest.mark.slow
 
 
@@ -27,6 +28,12 @@ def run(tmp_path_factory):
     out = tmp_path_factory.mktemp("run")
     summary = run_pipeline(out=out, progress=False)
     return out, summary
+
+
+@pytest.fixture(scope="module")
+def direct_run():
+    """The main job with the hub DOFs measured directly (the earlier default), no files."""
+    return compute({"measurement": {"rotations": "direct"}})
 
 
 @slow
@@ -51,12 +58,16 @@ def test_every_mode_in_band_is_found(run):
 
 
 @slow
-def test_fitting_first_beats_coupling_raw_noisy_frfs(run):
+def test_fitting_first_beats_coupling_raw_noisy_frfs(run, direct_run):
     _, summary = run
     for row in summary["coupling"].values():
         assert row["frac_min"] > row["frac_min_raw"]
     for name in ("A", "B"):
-        assert summary["fit"][name]["denoising_gain"] > 3.0
+        # the fit removes noise, not the bench's geometric bias: with the virtual point it
+        # still brings every subsystem closer to the truth; measured directly (noise only),
+        # by more than 3x (1701 lines against a few dozen modal parameters per FRF)
+        assert summary["fit"][name]["denoising_gain"] > 1.0
+        assert direct_run.summary["fit"][name]["denoising_gain"] > 3.0
 
 
 @slow
@@ -84,6 +95,7 @@ def test_same_seed_same_numbers(tmp_path, run, monkeypatch):
     _, summary = run
     cfg = json.loads(json.dumps(DEFAULT_CONFIG))
     cfg["couplings"] = ["kramer"]
+    cfg["vpt"]["budget"] = False  # the joint's figures (and error bars) do not depend on it
     monkeypatch.chdir(tmp_path)
     again = compute(cfg)  # the computation alone writes nothing
     assert list(tmp_path.iterdir()) == []
@@ -91,11 +103,74 @@ def test_same_seed_same_numbers(tmp_path, run, monkeypatch):
     assert again.summary["joint"]["pairs"] == summary["joint"]["pairs"]
 
 
+def test_the_default_run_measures_the_hubs_with_a_virtual_point():
+    s = pipeline.setup()
+    assert s.config["measurement"]["rotations"] == "virtual point"
+    assert s.vpt is not None and s.vpt.errors.noise is s.noise  # the run's [noise] on channels
+    assert pipeline.setup({"measurement": {"rotations": "direct"}}).vpt is None
+
+
 @slow
-def test_summary_carries_the_rotation_measurement(run):
+def test_summary_carries_the_rotation_measurement(run, direct_run):
     out, summary = run
-    assert json.loads((out / "summary.json").read_text())["measurement"]["rotations"] == "direct"
-    assert summary["config"]["measurement"]["rotations"] == "direct"
+    on_disk = json.loads((out / "summary.json").read_text())
+    assert on_disk["measurement"]["rotations"] == "virtual point"
+    assert summary["config"]["measurement"]["rotations"] == "virtual point"
+    assert set(on_disk["measurement"]["virtual_point"]) == {"A", "B"}
+    assert direct_run.summary["measurement"] == {"rotations": "direct"}
+
+
+@slow
+def test_default_virtual_point_run_meets_the_targets_with_error_bars_that_cover(run):
+    """Issue 13's must-hold at the default bench: coupled frequencies within 0.5 %, FRAC >=
+    0.99, k within 5 % with an error bar (noise and stated geometry) that covers the truth."""
+    _, summary = run
+    assert summary["natural_frequency_error_max_pct"] <= 0.5
+    assert summary["frac_min"] >= 0.99
+    assert summary["modes_missed"] == 0
+    geo = summary["joint"]["geometric_uncertainty"]
+    assert geo["draws"] == DEFAULT_CONFIG["vpt"]["draws"] and geo["failed"] == 0
+    for p in summary["joint"]["pairs"]:
+        assert abs(p["k_error_pct"]) <= 5.0
+        assert p["k_std"] == pytest.approx(np.hypot(p["k_std_noise"], p["k_std_geometry"]),
+                                           rel=1e-12)
+        assert p["k_std_geometry"] > 0 and p["k_std_noise"] > 0
+        assert abs(p["k"] - p["k_true"]) <= 2 * p["k_std"], p
+        assert p["k_z"] == pytest.approx((p["k"] - p["k_true"]) / p["k_std"])
+
+
+@slow
+def test_error_budget_shows_which_source_breaks_what(run):
+    out, summary = run
+    eb = summary["measurement"]["error_budget"]
+    assert set(eb["benches"]) == {"default", "issue"}
+    rows = {(r["bench"], r["source"]): r for r in eb["rows"]}
+    sources = ("sensor_position", "sensor_orientation", "impact_position", "impact_direction",
+               "flexibility", "all")
+    assert set(rows) == {(b, s) for b in ("default", "issue") for s in sources}
+    # the default bench keeps every target with every source; the issue's 0.5 mm / 1 deg
+    # bench breaks FRAC >= 0.99 (the budget says which source and by how much)
+    for s in sources:
+        d = rows[("default", s)]
+        assert d["frac_min"] >= 0.99 and d["f_shift_max_pct"] <= 0.5
+        assert abs(d["k_error_pct"]) <= 5.0
+    assert rows[("issue", "all")]["frac_min"] < 0.99
+    assert not any(r["same_as_above"] for r in eb["rows"])  # no two rows the same bench
+    report = (out / "report.md").read_text()
+    assert "### Error budget" in report and "**the run itself**" in report
+    assert "k std, geometry" in report
+
+
+@slow
+def test_direct_measurement_still_gives_the_earlier_figures(direct_run):
+    s = direct_run.summary
+    assert s["coupling_error_noise_free"] < 1e-9
+    assert s["natural_frequency_error_max_pct"] <= 0.5 and s["modes_missed"] == 0
+    assert s["frac_min"] >= 0.99
+    for p in s["joint"]["pairs"]:
+        assert abs(p["k_error_pct"]) <= 5.0
+        assert "k_std_geometry" not in p  # noise-only error bars: no geometry to propagate
+    assert direct_run.budget is None and "error_budget" not in s["measurement"]
 
 
 @slow
@@ -183,16 +258,20 @@ def test_virtual_point_on_a_perfect_bench_equals_the_direct_measurement():
         assert subs[name].vpt is not None
 
 
+ISSUE_BENCH = {"sensor_position_std": 0.5e-3, "sensor_orientation_std_deg": 1.0,
+               "impact_position_std": 0.5e-3, "impact_direction_std_deg": 1.0}
+
+
 @pytest.mark.slow
 def test_virtual_point_run_reports_its_consistency(tmp_path):
     cfg = {"grid": {"fmin": 100.0, "fmax": 3500.0, "df": 4.0}, "couplings": ["kramer"],
-           "measurement": {"rotations": "virtual point"}}
+           "measurement": {"rotations": "virtual point"}, "vpt": {"errors": ISSUE_BENCH}}
     r = pipeline.compute(cfg, raw=False)
     m = r.summary["measurement"]
     assert m["rotations"] == "virtual point"
     hubs = {h: c for per in m["virtual_point"].values() for h, c in per.items()}
     assert set(hubs) == {"A", "B"}
-    # the default bench (0.5 mm, 1 deg scatter) is seen by the consistency indicators ...
+    # the issue's bench (0.5 mm, 1 deg scatter) is seen by the consistency indicators ...
     assert not all(c["consistent"] for kinds in hubs.values() for c in kinds.values())
     # ... and the joint either covers the truth within 2 std or says it cannot be trusted
     for p in r.summary["joint"]["pairs"]:
@@ -203,7 +282,93 @@ def test_virtual_point_run_reports_its_consistency(tmp_path):
     assert "Virtual point" in text and (tmp_path / "out/figures/vpt_layout.png").is_file()
 
 
+@pytest.mark.parametrize("draws", [1, -2, 2.5, True])
+def test_bad_draws_refused(draws):
+    with pytest.raises(ConfigError, match="draws"):
+        pipeline.setup({"vpt": {"draws": draws}})
+
+
 def test_unknown_vpt_error_key_is_refused():
     with pytest.raises(ConfigError, match="sensor_wobble"):
         pipeline.setup({"measurement": {"rotations": "virtual point"},
                         "vpt": {"errors": {"sensor_wobble": 1.0}}})
+
+
+# --------------------------------------------------------------------------- geometric verdicts
+def _joint_with_geometry(seeds, monkeypatch=None, mass=0.0):
+    """Stages 5 and 5b of the default run with the seeds ``(A, B, AB)``; with ``mass``, the
+    joint has that inertance (kg m^2) in the measured assembly (primal assembly, measured by
+    the virtual point as the rest)."""
+    import dataclasses
+    import warnings
+
+    from fbslab.models import reducer
+
+    s = pipeline.setup({"seeds": dict(zip(("A", "B", "AB"), seeds))})
+    m = pipeline.stage_models(s)
+    if mass:
+        interface, assembled = reducer.interface, reducer.assembled_model
+        monkeypatch.setattr(reducer, "interface", lambda p=None, c="rigid": (
+            interface(p, c)[0], [dataclasses.replace(j, m=mass) for j in interface(p, c)[1]]))
+        monkeypatch.setattr(reducer, "full_model", lambda p=None, c="rigid": assembled(p, c))
+    subs = pipeline.stage_measurement(s, m)
+    with warnings.catch_warnings(record=True) as rec:
+        warnings.simplefilter("always")
+        j = pipeline.stage_joint(s, subs, defer_warnings=True)
+        held = list(j.pending_warnings)
+        pipeline.stage_geometric_uncertainty(s, subs, j)
+    return j, held, [str(w.message) for w in rec]
+
+
+@slow
+def test_joint_verdicts_account_for_the_stated_geometry(monkeypatch):
+    """Seeds 131-133 of the default bench: the noise-only score test calls the virtual point's
+    leak a joint inertance (k not identifiable); judged against noise and the stated geometry
+    the pair is identifiable, k covered, and no warning says otherwise. A real joint inertance
+    of 1e-5 kg m^2 (k biased by 4-5 total stds) is still flagged, with a warning naming it."""
+    j, held, emitted = _joint_with_geometry((131, 132, 133))
+    p = j.summary["pairs"][0]
+    g = p["diagnostics"]["geometry"]
+    assert g["noise_only"]["identifiable"] is False and "inertance" in g["noise_only"]["reason"]
+    assert any("not identifiable" in str(w) for w in held)
+    assert p["identifiable"] is True and p["reason"] is None
+    assert p["diagnostics"]["judged_against"] == "noise+geometry"
+    assert abs(p["k_z"]) <= 2
+    assert not any("not identifiable" in w for w in emitted + j.summary["warnings"])
+    assert j.summary["geometric_uncertainty"]["verdicts"].startswith("judged against noise")
+
+    j, held, emitted = _joint_with_geometry((1, 2, 3), monkeypatch, mass=1e-5)
+    p = j.summary["pairs"][0]
+    assert p["identifiable"] is False and p["diagnostics"]["reason_kind"] == "inertance"
+    assert p["diagnostics"]["geometry"]["k_shift_in_std"] > 2
+    assert any("A.theta22=B.theta31: not identifiable" in w for w in emitted)
+    assert any("not identifiable" in w for w in j.summary["warnings"])
+
+
+def test_held_back_joint_warnings_follow_the_rejudged_verdicts():
+    """The identification's warnings held back for the geometric judgement: the per-pair
+    "not identifiable" ones are replaced by those of the new verdicts, the others emitted."""
+    import types
+    import warnings
+
+    from fbslab.errors import IllConditionedWarning
+
+    old = "joint A.t=B.t: not identifiable: the kc model does not fit this joint"
+    other = "forward fit: something else"
+    est = types.SimpleNamespace(info=types.SimpleNamespace(warnings=[old, other]))
+    j = pipeline.Joint({"warnings": [old, other]}, est, [], None, pending_warnings=[old, other])
+    ok = types.SimpleNamespace(a="A.t", b="B.t", identifiable=True, reason=None)
+    with pytest.warns(IllConditionedWarning) as rec:
+        pipeline._flush_warnings(j, [ok])
+    assert [str(w.message) for w in rec] == [other]
+    assert j.summary["warnings"] == [other] == est.info.warnings and j.pending_warnings == []
+    bad = types.SimpleNamespace(a="A.t", b="B.t", identifiable=False, reason="new reason")
+    j.pending_warnings = [old]
+    with pytest.warns(IllConditionedWarning, match="A.t=B.t: not identifiable: new reason"):
+        pipeline._flush_warnings(j, [bad])
+    # no re-judgement (no draws): everything held back is emitted as it was
+    j.pending_warnings = [old]
+    with warnings.catch_warnings(record=True) as rec:
+        warnings.simplefilter("always")
+        pipeline._flush_warnings(j, None)
+    assert [str(w.message) for w in rec] == [old]

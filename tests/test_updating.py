@@ -2,9 +2,11 @@
 sensitivities, identifiability, bad input, and the paper's Table 3 by updating."""
 
 import math
+import warnings
 
 import numpy as np
 import pytest
+import scipy.linalg as sla
 
 from fbslab import ConfigError, ValidationError, studies
 from fbslab.models import reducer
@@ -49,6 +51,47 @@ def stiffness_names(family):
     return [n for n in family.names if not n.startswith("m")]
 
 
+EPS = np.finfo(float).eps
+
+
+def modal_tolerance(res, targets):
+    """Round-off bound on the recovered ln p from exact frequencies, from the conditioning.
+
+    The symmetric-definite eigensolver returns each eigenvalue with an absolute error up to
+    ``n eps ||K||_2 ||M^-1||_2`` (Golub & Van Loan, Matrix Computations, 4th ed., sec. 8.7),
+    i.e. ``d ln f_r = d lambda / (2 lambda_r)``; in normalised residuals ``f_r d ln f_r /
+    std_r``. At a zero-residual solution the parameter error is then at most
+    ``||dr|| / s_min(J)`` (Gauss-Newton, ``J`` the weighted Jacobian in ln p); times 10.
+    """
+    models = res.models()
+    dr = []
+    for t in targets:
+        m = models[t.model]
+        lam = sla.eigh(m.K, m.M, eigvals_only=True)
+        lam = lam[lam > 1e-9 * lam.max()]
+        dlam = m.n_dof * EPS * np.linalg.norm(m.K, 2) * np.linalg.norm(np.linalg.inv(m.M), 2)
+        f = np.sqrt(lam) / (2 * np.pi)
+        dr.append(f * dlam / (2 * lam) / t.total_std_hz[t.frequencies_hz > 0])
+    return 10 * np.linalg.norm(np.concatenate(dr)) / res.singular_values.min()
+
+
+def frf_tolerance(res, target, xtol=1e-12):
+    """The same for FRF targets: the LU solve of ``Z(omega) X = E`` gives ``H`` with relative
+    error up to ``n eps cond_2(Z)`` per line (Golub & Van Loan sec. 3.5), in normalised
+    residuals divided by ``std`` (log-magnitude; real and imaginary parts for complex); plus
+    the solver's stopping step ``xtol (xtol + ||theta||)`` (trust-region ``xtol`` test)."""
+    m = res.models()[target.model]
+    w = 2 * np.pi * target.frf.freq[target.lines]
+    cond = np.linalg.cond(m.dynamic_stiffness(w))
+    n_entries = len(target.frf.outputs) * len(target.frf.inputs)
+    per = np.repeat(m.n_dof * EPS * cond / target.std, n_entries)
+    if target.kind == "complex":
+        per = np.concatenate([per, per])
+    theta = np.log(list(res.values.values()))
+    return (10 * np.linalg.norm(per) / res.singular_values.min()
+            + xtol * (xtol + np.linalg.norm(theta)))
+
+
 # ============================================================================ exact recovery
 def test_perturbed_network_recovered_from_exact_frequencies():
     fam = two_configurations()
@@ -56,8 +99,10 @@ def test_perturbed_network_recovered_from_exact_frequencies():
     targets = [ModalTarget(m.normal_modes()[0], model=k) for k, m in fam.models().items()]
     res = update(fam, targets, perturbed(fam, stiffness_names(fam)))
     assert res.success
-    err = max(abs(res.values[n] / true[n] - 1) for n in res.names)
-    assert err < 1e-6, err
+    err = max(abs(math.log(res.values[n] / true[n])) for n in res.names)
+    tol = modal_tolerance(res, targets)
+    assert tol < 1e-6  # the issue's 1e-6 is within reach of this conditioning
+    assert err < tol, (err, tol)
     assert max(abs(v / true[n] - 1) for n, v in res.start.items()) == pytest.approx(0.3)
     t = res.table()
     assert list(t.index) == res.names and (t["at_bound"] == "").all()
@@ -79,9 +124,35 @@ def test_perturbed_network_recovered_with_mac_pairing_and_masses():
                                    min_mac=0.3))
     names = ["m1", "m3", "k0_1", "k1_2", "k2_3", "k3_4", "k4_5", "g0"]
     res = update(fam, targets, perturbed(fam, names))
-    err = max(abs(res.values[n] / true[n] - 1) for n in names)
-    assert err < 1e-6, err
+    err = max(abs(math.log(res.values[n] / true[n])) for n in names)
+    tol = modal_tolerance(res, targets)
+    assert tol < 1e-6
+    assert err < tol, (err, tol)
     assert np.nanmin(res.table("modes")["mac"]) > 1 - 1e-9
+
+
+def test_mac_threshold_is_judged_at_the_solution():
+    """From a +-30 % start the close modes (51.5, 54.1, 58.9 Hz) are rotated: the best start
+    MAC of one target is 0.34 < min_mac 0.5. The assignment pairs them anyway, and the
+    solution (MAC 1) is the truth; before, the start was refused."""
+    from fbslab.updating import _Problem
+
+    fam = two_configurations()
+    true = fam.defaults()
+    names = stiffness_names(fam)
+    targets = []
+    for key, m in fam.models().items():
+        f, phi = m.normal_modes()
+        targets.append(ModalTarget(f, model=key, shapes=phi, labels=m.labels))
+    rng = np.random.default_rng([23, 15])  # the benchmark's start of seed 23
+    start = [Parameter(n, true[n] * math.exp(rng.uniform(math.log(0.7), math.log(1.3))))
+             for n in names]
+    ev = _Problem(fam, start, targets).evaluate(np.log([p.start for p in start]))
+    assert min(np.nanmin(i["mac"]) for i in ev["modal"]) < 0.5
+    res = update(fam, targets, start)
+    err = max(abs(math.log(res.values[n] / true[n])) for n in names)
+    assert err < modal_tolerance(res, targets) < 1e-6
+    assert res.table("modes")["mac"].min() > 1 - 1e-9
 
 
 def test_network_recovered_from_exact_frfs():
@@ -95,11 +166,38 @@ def test_network_recovered_from_exact_frfs():
     # +-30 % the log-magnitude fit stalls in a local minimum, so start nearer, as after a
     # frequency update: +-10 % (log-magnitude), +-5 % (complex, also phase-sensitive).
     for kind, fac in (("log-magnitude", 0.1), ("complex", 0.05)):
-        res = update(fam, [FRFTarget(frf, kind=kind, std=0.01)], perturbed(fam, names, fac))
-        err = max(abs(res.values[n] / true[n] - 1) for n in names)
-        assert err < 1e-6, (kind, err)
+        target = FRFTarget(frf, kind=kind, std=0.01)
+        res = update(fam, [target], perturbed(fam, names, fac))
+        err = max(abs(math.log(res.values[n] / true[n])) for n in names)
+        tol = frf_tolerance(res, target)
+        assert tol < 1e-6
+        assert err < tol, (kind, err, tol)
         row = res.table("frf").iloc[0]
         assert row["rms"] < 1e-6 * row["start_rms"]
+
+
+def test_network_recovered_from_exact_frfs_from_30_percent():
+    """From +-30 % the FRF residuals alone stall in a local minimum (measured: the
+    log-magnitude fit ends 10 % off, the first mode stuck 0.3 Hz low); with the frequency
+    stage (``frf_start="modes"``: the FRFs' fitted modes first, under a 30 % prior) both kinds
+    come back to round-off, from either side."""
+    fam = network_family(MASSES, [(*s, 2.0) for s in SPRINGS], GROUND)
+    true = fam.defaults()
+    model = fam.models()["model"]
+    frf = model.frf(np.linspace(5, 80, 151), outputs=["x0", "x3", "x5"], inputs=["x0", "x5"])
+    names = stiffness_names(fam)
+    plus = perturbed(fam, names, 0.3)
+    minus = [Parameter(p.name, true[p.name] ** 2 / p.start) for p in plus]  # the mirror
+    for kind, start in (("log-magnitude", plus), ("complex", minus)):
+        target = FRFTarget(frf, kind=kind, std=0.01)
+        res = update(fam, [target], start, frf_start="modes")
+        assert res.pre_update is not None and len(res.pre_update.modes) == 6
+        err = max(abs(math.log(res.values[n] / true[n])) for n in names)
+        tol = frf_tolerance(res, target)
+        assert max(abs(math.log(p.start / true[p.name])) for p in start) > 0.26
+        assert err < tol < 1e-6, (kind, err, tol)
+    with pytest.raises(ValidationError, match="frf_start"):
+        update(fam, [target], start, frf_start="peaks")
 
 
 # ============================================================================ noisy targets
@@ -145,6 +243,149 @@ def test_standard_errors_cover_the_truth_fast():
         res = update(fam, targets, [Parameter(n, true[n]) for n in names])
         inside += [abs(res.values[n] - true[n]) < 2 * res.std[n] for n in names]
     assert np.mean(inside) >= 0.85
+
+
+# ------------------------------------------------------------- modes fitted to noisy FRFs
+SMALL = dict(masses=[1.0, 1.4, 0.8], springs=[(0, 1, 3e4), (1, 2, 5e4)],
+             ground=[(0, 8e4), (2, 2e4)])
+
+
+def small_family() -> ModelFamily:
+    base = network_family(SMALL["masses"], SMALL["springs"], SMALL["ground"])
+
+    def build(values):
+        m = base.models(values)["model"]
+        return {"base": m, "added": m.with_element(["x2"], M=[[0.5]])}
+
+    return ModelFamily(build, list(base.parameters.values()), name="network")
+
+
+def fitted_targets(seed, noise=0.01, pairing="mac"):
+    """The 'real' networks (classical 2 % damping: the fitted undamped frequencies are the
+    eigenfrequencies of (K, M), the model form is exact), FRFs measured with 1 % RMS noise
+    (receptance, all DOFs, force at DOF 0), modes fitted by fbslab.modal.fit with their own
+    standard errors (the same experiment as benchmarks/updating_coverage.py, case three)."""
+    from fbslab import virtual
+    from fbslab.modal import fit
+    from fbslab.models import spring_network
+
+    m = list(SMALL["masses"])
+    madd = [*m[:2], m[2] + 0.5]
+    freq = virtual.frequency_grid(0.0, 70.0, 0.1)
+    out = []
+    for key, ms in (("base", m), ("added", madd)):
+        net = spring_network(ms, SMALL["springs"], ground=SMALL["ground"], damping_ratio=0.02,
+                             name=f"network {key}")
+        H = virtual.measure(net, freq, outputs=net.labels, inputs=["x0"],
+                            noise=virtual.RelativeRMSNoise(noise), seed=seed)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            mm = fit(H, band=(2.0, 68.0))
+        out.append(ModalTarget.from_modal_model(mm, key, pairing=pairing))
+    return out
+
+
+def fitted_z_scores(seeds):
+    fam = small_family()
+    true = fam.defaults()
+    names = stiffness_names(fam)
+    z, red = [], []
+    for seed in seeds:
+        targets = fitted_targets(seed)
+        rng = np.random.default_rng([seed, 15])
+        start = [Parameter(n, true[n] * math.exp(rng.uniform(math.log(0.7), math.log(1.3))))
+                 for n in names]
+        res = update(fam, targets, start)
+        assert res.success and res.dof == 2
+        assert np.nanmin(res.table("modes")["mac"]) > 0.99  # MAC pairing with fitted shapes
+        z += [math.log(res.values[n] / true[n]) / (res.std[n] / res.values[n]) for n in names]
+        red.append(res.reduced_chi2)
+    return np.array(z), np.array(red)
+
+
+def test_fitted_modes_cover_the_truth_fast():
+    """Updating from modes fitted to 1 % noisy FRFs, weighted by the fit's standard errors:
+    3 seeds x 4 stiffnesses (a guard; the 30-seed version below, 100 seeds in the
+    benchmark). With correct errors each |z| < 2 has probability 0.954, and 9 or fewer of
+    12 (binomial) 1.5 %; errors too small by 2x (|z| < 2 with probability 0.68) fail this
+    with probability 0.79."""
+    z, red = fitted_z_scores(range(200, 203))
+    assert np.all(np.isfinite(z))
+    assert np.sum(np.abs(z) < 2) >= 10, z
+    assert np.all(np.abs(z) < 4), z
+
+
+@pytest.mark.slow
+def test_fitted_modes_cover_the_truth_30_seeds():
+    """The issue's criterion on 30 seeds x 4 stiffnesses: truth within 2 reported std in
+    >= 90 %; the z-scores are standard (std within [0.75, 1.3]: the 95 % range of the sample
+    std of 120 standard normal values, widened for the correlation within a seed), and the
+    mean reduced chi-square of the 60 degrees of freedom is 1 within [0.5, 1.6] (its std is
+    sqrt(2 / 60) = 0.18)."""
+    z, red = fitted_z_scores(range(30))
+    assert np.mean(np.abs(z) < 2) >= 0.90, np.mean(np.abs(z) < 2)
+    assert 0.75 < np.std(z) < 1.3, np.std(z)
+    assert 0.5 < np.mean(red) < 1.6, np.mean(red)
+
+
+def test_reduced_chi_square_and_scaled_covariance():
+    """chi2 is the sum of the squared normalised residuals, its p-value that of chi2(dof);
+    ``scale_covariance=True`` multiplies the covariance by the reduced chi-square (Birge)."""
+    import scipy.stats
+
+    fam = two_configurations()
+    true = fam.defaults()
+    rng = np.random.default_rng(3)
+    targets = []
+    for key, m in fam.models().items():
+        f = m.normal_modes()[0]
+        targets.append(ModalTarget(f * (1 + 1e-3 * rng.standard_normal(f.size)),
+                                   std_hz=1e-3 * f, model=key))
+    start = [Parameter(n, true[n]) for n in stiffness_names(fam)]
+    res = update(fam, targets, start)
+    scaled = update(fam, targets, start, scale_covariance=True)
+    norm = res.table("modes")["normalised"].to_numpy()
+    assert res.dof == 12 - 8 and not res.covariance_scaled and scaled.covariance_scaled
+    assert res.chi2 == pytest.approx(np.sum(norm**2), rel=1e-12)
+    assert res.reduced_chi2 == pytest.approx(res.chi2 / 4, rel=1e-12)
+    assert res.chi2_p_value == pytest.approx(scipy.stats.chi2.sf(res.chi2, 4), rel=1e-12)
+    for n in res.names:
+        assert scaled.std[n] == pytest.approx(res.std[n] * math.sqrt(res.reduced_chi2),
+                                              rel=1e-9)
+    # no degree of freedom left: reported as NaN, the covariance is not scaled
+    one = update(fam, [ModalTarget(targets[0].frequencies_hz[:1], std_hz=0.01, model="base")],
+                 ["g0"], scale_covariance=True)
+    assert one.dof == 0 and math.isnan(one.reduced_chi2) and not one.covariance_scaled
+
+
+def test_model_form_error_adds_in_quadrature():
+    """One oscillator, k free, m known: std(ln k) = 2 std(f) / f exactly (linear in ln k);
+    a model-form error of relative std s adds in quadrature: 2 sqrt(0.01^2 + s^2)."""
+    fam = network_family([2.0], [], [(0, 8e4)])
+    f0 = fam.models()["model"].normal_modes()[0]
+    for s in (0.0, 0.03):
+        t = ModalTarget(f0, std_hz=0.01 * f0, model_rel_std=s)
+        res = update(fam, [t], ["g0"])
+        assert res.std["g0"] / res.values["g0"] == pytest.approx(2 * math.hypot(0.01, s),
+                                                                 rel=1e-9)
+        assert res.table("modes")["std_hz"].iloc[0] == pytest.approx(
+            math.hypot(0.01, s) * f0[0], rel=1e-12)
+    with pytest.raises(ValidationError, match="model_rel_std"):
+        ModalTarget(f0, model_rel_std=-0.1)
+
+
+def test_fitted_modes_target_bad_input_is_named():
+    from fbslab.modal import ModalModel
+
+    poles = np.array([-1.0 + 100j, -2.0 + 300j])
+    mm = ModalModel(poles, np.ones((1, 1, 2)), np.zeros((1, 1)), np.zeros((1, 1, 1)),
+                    ("x0",), ("x0",), (1.0, 60.0))
+    with pytest.raises(ValidationError, match="no standard error"):
+        ModalTarget.from_modal_model(mm)  # not estimated
+    t = ModalTarget.from_modal_model(mm, std_hz=0.01, modes=[1])
+    assert t.frequencies_hz == pytest.approx([abs(poles[1]) / (2 * np.pi)])
+    with pytest.raises(ValidationError, match="modes must index"):
+        ModalTarget.from_modal_model(mm, std_hz=0.01, modes=[2])
 
 
 def test_prior_is_a_tikhonov_term():

@@ -158,10 +158,11 @@ def test_consistency_sees_a_flexible_hub(setup, models, noise):
     per_line = c.eps if c.chi is None else c.chi
     n = FREQ.size
     assert np.median(per_line[-n // 5:]) > 10 * np.median(per_line[: n // 5])
-    # the default (stiff, 20 kHz) mounts are not flagged at 1 % noise
+    # stiff mounts (hand-glued 20 kHz of the issue's bench; the default's are 40 kHz) are not
+    # flagged at 1 % noise
     if noise is not None:
-        stiff = vpt.measure_interface(A, FREQ, A.labels, A_INPUTS, errors=setup.errors.only(
-            "noise", "flexibility"), **kw)
+        stiff = vpt.measure_interface(A, FREQ, A.labels, A_INPUTS, errors=setup.benches[
+            "issue"].only("noise", "flexibility"), **kw)
         assert stiff.consistency["A"]["sensor"].consistent(stiff.thresholds["A"]["sensor"])
 
 
@@ -243,8 +244,28 @@ def test_default_setup_is_sane(setup):
     assert all(not c.endswith(".z") for c in setup.layouts["A"].channel_labels(setup.hubs["A"]))
     assert len(setup.layouts["A"].impacts) == 9 and len(setup.layouts["B"].impacts) == 9
     assert set(setup.errors.active()) == set(vpt.SOURCES)
-    assert setup.errors.sensor_position_std == pytest.approx(0.5e-3)
-    assert setup.errors.sensor_orientation_std == pytest.approx(np.radians(1.0))
+    # the default: a careful bench (machined sensor ring, guided hammer; data/vpt.toml)
+    assert setup.errors.sensor_position_std == pytest.approx(0.05e-3)
+    assert setup.errors.sensor_orientation_std == pytest.approx(np.radians(0.2))
+    assert setup.errors.impact_position_std == pytest.approx(0.1e-3)
+    assert setup.errors.impact_direction_std == pytest.approx(np.radians(0.25))
+    # the issue's example bench, kept for the error budget: [errors] with its overrides
+    issue = setup.benches["issue"]
+    assert issue.sensor_position_std == pytest.approx(0.5e-3)
+    assert issue.impact_direction_std == pytest.approx(np.radians(1.0))
+    assert setup.errors.flexibility_hz == pytest.approx(40e3)  # sensors in machined seats
+    assert issue.flexibility_hz == pytest.approx(20e3) and issue.mass_loading  # glued by hand
+    assert issue.noise == setup.errors.noise  # what a bench table does not set is [errors]
+
+
+def test_bad_bench_table_is_refused(tmp_path):
+    from importlib import resources
+
+    text = resources.files("fbslab").joinpath("data/vpt.toml").read_text("utf-8")
+    p = tmp_path / "vpt.toml"
+    p.write_text(text + "\n[benches.sloppy]\nsensor_wobble = 1.0\n")
+    with pytest.raises(ConfigError, match=r"benches.sloppy.*sensor_wobble"):
+        vpt.load_setup(p)
 
 
 # ------------------------------------------------------------------------- mass decoupling
@@ -353,3 +374,137 @@ def test_reconstruct_from_raw_data_equals_measure_interface(setup, models):
     np.testing.assert_array_equal(again.frf.block(A.labels, A_INPUTS), res.frf.data)
     with pytest.raises(ValidationError, match="must begin with the channels"):
         vpt.reconstruct(res.raw.select(list(res.raw.outputs[1:])), **kw)
+
+
+# ------------------------------------------------------------------------- error budget
+from fbslab.vpt import budget as vbudget  # noqa: E402
+
+
+def test_geometric_errors_are_two_constant_maps(setup, models):
+    """Noise-free, rigid hubs, no sensor mass: the VPT of exact data measured with the true
+    geometry is P Y Q^T (budget's cheap path) -- on a subsystem and on the two-hub assembly."""
+    params, A, _ = models
+    e = setup.benches["issue"].only(*vbudget.GEOMETRIC)
+    res = vpt.measure_interface(A, FREQ, A.labels, A_INPUTS, hubs=[setup.hubs["A"]],
+                                layouts=[setup.layouts["A"]], errors=e, seed=5,
+                                return_result=True)
+    P, Q = vbudget.hub_maps(setup.hubs["A"], setup.layouts["A"], res.true_layouts["A"])
+    exact = A.frf(FREQ, A.labels, A_INPUTS)
+    got = vbudget.apply_maps(exact, {"A": (setup.hubs["A"], P, Q)})
+    L = setup.hubs["A"].radius
+    # the maps change the data (the test can fail) ...
+    assert _scaled_error(got.data, exact.data, A.labels, A_INPUTS, L) > 1e-3
+    # ... and equal the bench measurement to round-off (the VPT's bound)
+    assert _scaled_error(got.data, res.frf.data, A.labels, A_INPUTS, L) <= _tolerance(res, "A")
+    full = reducer.full_model(params, "kramer")
+    hubs = [setup.hubs["A"], setup.hubs["B"]]
+    dofs = [d for h in hubs for d in h.dofs]
+    ab = vpt.measure_interface(full, FREQ, dofs, dofs, hubs=hubs,
+                               layouts=[setup.layouts["A"], setup.layouts["B"]], errors=e,
+                               seed=7, return_result=True)
+    maps = {h.name: (h, *vbudget.hub_maps(h, setup.layouts[h.name], ab.true_layouts[h.name]))
+            for h in hubs}
+    got = vbudget.apply_maps(full.frf(FREQ, dofs, dofs), maps)
+    tol = max(_tolerance(ab, "A"), _tolerance(ab, "B"))
+    assert _scaled_error(got.data, ab.frf.data, dofs, dofs, L) <= tol
+    with pytest.raises(ValidationError, match="all of"):
+        vbudget.apply_maps(A.frf(FREQ, ["A.x2"], ["A.x1"]), {"A": maps["A"]})
+
+
+def test_mode_peaks_find_a_shifted_single_mode():
+    """One mode, H = 1/(wn^2 - w^2 + 2 i zeta wn w): the indicator's peak is at
+    wn sqrt(1 - 2 zeta^2); moving wn by 0.1 % moves the found peak by 0.1 %, to a fraction of the
+    window's step (the parabola's vertex)."""
+    zeta, fn = 0.004, 500.0
+    grid = vbudget.peak_windows(np.array([fn]))[0]
+    idx = [np.arange(grid.size)]
+
+    def H(f0):
+        w, wn = 2 * np.pi * grid, 2 * np.pi * f0
+        return (1 / (wn**2 - w**2 + 2j * zeta * wn * w))[:, None, None]
+
+    f1 = vbudget.mode_peaks(H(fn), grid, idx, np.ones((1, 1)))[0]
+    f2 = vbudget.mode_peaks(H(fn * 1.001), grid, idx, np.ones((1, 1)))[0]
+    step = grid[1] - grid[0]
+    assert abs(f1 - fn * np.sqrt(1 - 2 * zeta**2)) < 0.1 * step
+    assert abs((f2 - f1) - 0.001 * fn) < 0.1 * step
+
+
+@pytest.fixture(scope="module")
+def budget_case(setup, models):
+    """A small run (10 Hz lines, Kramer coupling only) for the budget's functions."""
+    from fbslab.pipeline import _distinct
+
+    params, A, B = models
+    rigid, joints = reducer.interface(params, "kramer")
+    truth = reducer.full_model(params, "kramer")
+    labels = list(A.labels) + list(B.labels)
+    cin = ["A.theta11", "A.x1", "B.x3", "B.x4"]
+    tf = truth.modes().natural_frequencies_hz
+    modes = _distinct(tf[(tf >= FREQ[0]) & (tf <= FREQ[-1])])
+    return dict(
+        freq=FREQ, subsystems={"A": (A, A_INPUTS), "B": (B, B_INPUTS)},
+        exact={"A": A.frf(FREQ, A.labels, A_INPUTS), "B": B.frf(FREQ, B.labels, B_INPUTS)},
+        hubs=setup.hubs, layouts=setup.layouts, seeds={"A": 1, "B": 2, "AB": 3},
+        couplings={"kramer": (list(rigid) + list(joints), truth, truth.frf(FREQ, labels, cin),
+                              modes)},
+        assembly=truth, pairs=[(j.a, j.b) for j in joints], k_true=[j.k for j in joints],
+        labels=labels, coupled_inputs=cin, noise_level=0.01)
+
+
+def test_budget_of_a_perfect_bench_is_exact(budget_case):
+    """No bench error: every figure of the budget's row is exact to round-off."""
+    rows = vbudget.error_budget({"perfect": vpt.BenchErrors.none()}, **budget_case)
+    assert [(r["bench"], r["source"], r["path"]) for r in rows] == [("perfect", "all", "maps")]
+    r = rows[0]
+    assert r["frac_min"] >= 1 - 1e-12
+    assert r["f_shift_max_pct"] < 1e-9
+    assert abs(r["k_error_pct"]) < 1e-6
+
+
+def test_budget_rows_one_source_at_a_time(setup, budget_case):
+    e = setup.benches["issue"].replace(flexibility_hz=None, mass_loading=False)
+    rows = vbudget.error_budget({"issue": e}, **budget_case)
+    got = {r["source"]: r for r in rows}
+    assert list(got) == [*vbudget.GEOMETRIC, "all"]
+    assert all(r["path"] == "maps" for r in rows)
+    # each source alone moves FRAC below 1 ... and they add up (roughly) in 1 - FRAC
+    lost = {s: 1 - got[s]["frac_min_kramer"] for s in got}
+    assert min(lost[s] for s in vbudget.GEOMETRIC) > 1e-3
+    assert lost["all"] > max(lost[s] for s in vbudget.GEOMETRIC)
+
+
+def test_geometric_spread(setup, models, budget_case):
+    """The joint re-identified with drawn believed geometries: zero stds give zero spread
+    (every draw is the nominal geometry); the stated stds give a spread of the size of the
+    k error they cause."""
+    params, A, B = models
+    e = setup.errors.replace(noise=RelativeRMSNoise(0.01))
+    full = budget_case["assembly"]
+    pairs = budget_case["pairs"]
+    res = {}
+    for name, model, ins, seed in (("A", A, A_INPUTS, 1), ("B", B, B_INPUTS, 2)):
+        res[name] = vpt.measure_interface(model, FREQ, model.labels, ins,
+                                          hubs=[setup.hubs[name]], layouts=[setup.layouts[name]],
+                                          errors=e, seed=seed, return_result=True)
+    hubs = [setup.hubs["A"], setup.hubs["B"]]
+    dofs = [d for h in hubs for d in h.dofs]
+    res["AB"] = vpt.measure_interface(full, FREQ, dofs, dofs, hubs=hubs,
+                                      layouts=[setup.layouts["A"], setup.layouts["B"]],
+                                      errors=e, seed=3, return_result=True)
+    kw = dict(draws=3, method="in-situ", noise_level=0.01)
+    zero = vbudget.geometric_spread(res, setup.hubs, setup.layouts, e.only("noise"), pairs, **kw)
+    # every draw is the same computation on the same data: only summation-order round-off
+    # (alignment-dependent SIMD sums) can tell them apart, a few ulps of the estimate
+    eps = np.finfo(float).eps
+    assert zero.failed == 0
+    assert np.all(zero.k_std <= 100 * eps * np.abs(zero.k).max(axis=0))
+    assert np.all(zero.c_std <= 100 * eps * np.abs(zero.c).max(axis=0))
+    spread = vbudget.geometric_spread(res, setup.hubs, setup.layouts, e, pairs, **kw)
+    assert spread.k.shape == (3, 1) and np.all(spread.k_std > 0)
+    assert spread.k_std[0] < 0.05 * budget_case["k_true"][0]
+    # a direct method makes no score test: no inertance per draw (NaN), the verdicts stay
+    assert spread.m.shape == spread.m_all.shape == (3, 1) and np.isnan(spread.m).all()
+    assert spread.residual_variance.shape == (3,)
+    with pytest.raises(ValidationError, match="draws"):
+        vbudget.geometric_spread(res, setup.hubs, setup.layouts, e, pairs, draws=1)

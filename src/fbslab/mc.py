@@ -20,9 +20,15 @@ and the coupled FRF magnitudes on a few entries). Runs are independent tasks:
 * A failing run is recorded with its error and the others go on; an interrupt (Ctrl-C) stops
   the submission, keeps every finished run and returns a result flagged ``partial``.
 
+Each run's joint error bars are those of ``fbslab run``: with the virtual point (the default)
+they include the stated geometric uncertainty (``[vpt] draws`` re-reductions of the run's raw
+data, about 2-3 s of CPU per run at 10 draws), so their coverage is meaningful; the error budget
+is skipped (``fbslab run``'s report has it).
+
 The aggregation (:func:`aggregate`) gives per headline figure its mean, std, percentiles and
 max, the joint's coverage (share of runs whose true k and c lie within 1 and 2 reported standard
-errors) and the percentile bands of the coupled FRF magnitudes; :func:`write_outputs` writes
+errors; also of the noise part alone, and the share of runs whose joint was identifiable) and
+the percentile bands of the coupled FRF magnitudes; :func:`write_outputs` writes
 ``mc_summary.json``, ``mc_runs.csv``, ``bands_<coupling>.h5`` and ``mc_report.md`` with its
 figures, all together or none.
 """
@@ -268,13 +274,18 @@ def run_one(mcc: McConfig, index: int) -> dict[str, Any]:
         # thread only: warnings.catch_warnings is not thread-safe)
         import threading
 
+        # the joint's error bars include the stated geometric uncertainty of a virtual-point
+        # run ([vpt] draws re-reductions, as fbslab run): without them k_std is noise-only
+        # and covers the true k in ~5 % of the runs; the error budget is skipped (the same
+        # bench in every run; it is fbslab run's report)
+        cfg = {**cfg, "vpt": {**cfg["vpt"], "budget": False}}
         if threading.current_thread() is threading.main_thread():
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always")
-                result = compute(cfg, raw=False)
+                result = compute(cfg, raw=False, budget=True)
             n_warn = len(caught)
         else:  # a thread of a Dask worker: its warnings go to the worker's log, not counted
-            result = compute(cfg, raw=False)
+            result = compute(cfg, raw=False, budget=True)
             n_warn = None
         out.update(_reduce(result, mcc))
         out["row"]["warnings"] = n_warn
@@ -307,9 +318,13 @@ def _reduce(result: Any, mcc: McConfig) -> dict[str, Any]:
     }
     for p in s["joint"]["pairs"]:
         tag = f"joint[{p['a']}={p['b']}]"
+        row[f"{tag}.identifiable"] = bool(p.get("identifiable", True))
         for q in ("k", "c"):
             row[f"{tag}.{q}"] = p[q]
             row[f"{tag}.{q}_std"] = p[f"{q}_std"]
+            # the parts of a virtual-point run's error bar (NaN: noise only, no draws)
+            row[f"{tag}.{q}_std_noise"] = p.get(f"{q}_std_noise", p[f"{q}_std"])
+            row[f"{tag}.{q}_std_geometry"] = p.get(f"{q}_std_geometry", math.nan)
             row[f"{tag}.{q}_true"] = p[f"{q}_true"]
             row[f"{tag}.{q}_error_pct"] = p[f"{q}_error_pct"]
     freqs, frf = {}, {}
@@ -519,14 +534,28 @@ def aggregate(res: McResult) -> dict[str, Any]:
             true = np.array([r["row"][f"{tag}.{q}_true"] for r in ok], dtype=float)
             z = np.abs(est - true) / std
             good = np.isfinite(z)
+            sn = np.array([r["row"].get(f"{tag}.{q}_std_noise", r["row"][f"{tag}.{q}_std"])
+                           for r in ok], dtype=float)
+            sg = np.array([r["row"].get(f"{tag}.{q}_std_geometry", math.nan) for r in ok],
+                          dtype=float)
+            zn = np.abs(est - true) / sn
+            gn = np.isfinite(zn)
             entry[q] = {
                 "coverage_1std": float(np.mean(z[good] <= 1.0)) if good.any() else None,
                 "coverage_2std": float(np.mean(z[good] <= 2.0)) if good.any() else None,
                 "runs_with_std": int(good.sum()),
+                # the std includes the stated geometric uncertainty in this many runs
+                "runs_with_geometry": int(np.isfinite(sg).sum()),
+                "coverage_2std_noise_only": float(np.mean(zn[gn] <= 2.0)) if gn.any() else None,
+                "std_geometry_pct": _stats(list(100 * sg[np.isfinite(sg)]
+                                                / true[np.isfinite(sg)]), pct),
                 "error_pct": _stats([r["row"][f"{tag}.{q}_error_pct"] for r in ok], pct),
                 "std_pct": _stats(list(100 * std / true), pct),
                 "abs_z": _stats(list(z), pct),
             }
+        ident = [r["row"].get(f"{tag}.identifiable") for r in ok]
+        ident = [bool(x) for x in ident if x is not None]
+        entry["identifiable_share"] = float(np.mean(ident)) if ident else None
         joint["pairs"].append(entry)
     summary["joint"] = joint
     summary["nominal_coverage"] = {"1std": math.erf(1 / math.sqrt(2)),
@@ -803,16 +832,26 @@ def _report(res: McResult, summary: Mapping[str, Any], figs: Mapping[str, str]) 
     lines += ["", "## Joint identification: error bars against the truth", "",
               f"Coverage = share of runs whose true value lies within 1 (2) reported standard "
               f"errors of the estimate; a calibrated error bar gives {100 * nom['1std']:.1f} % "
-              f"({100 * nom['2std']:.1f} %).", "",
-              "| pair | | within 1 std | within 2 std | error % (median) | std % (median) |",
-              "|---|---|---|---|---|---|"]
+              f"({100 * nom['2std']:.1f} %). With the virtual point the reported std is the total "
+              "of the noise part and the geometric part (each run re-reduces its raw data with "
+              f"`[vpt] draws` = {cfg['vpt']['draws']} drawn geometries, as `fbslab run`); "
+              "'2 std, noise part' is the coverage of the noise part alone.", "",
+              "| pair | | within 1 std | within 2 std | within 2 std, noise part | "
+              "error % (median) | std % (median) | geometry std % (median) | identifiable |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for p in summary["joint"]["pairs"]:
         for q in ("k", "c"):
             e = p[q]
             c1 = "–" if e["coverage_1std"] is None else f"{100 * e['coverage_1std']:.0f} %"
             c2 = "–" if e["coverage_2std"] is None else f"{100 * e['coverage_2std']:.0f} %"
-            lines.append(f"| {p['a']}={p['b']} | {q} | {c1} | {c2} | "
-                         f"{_fmt(e['error_pct'].get('p50'))} | {_fmt(e['std_pct'].get('p50'))} |")
+            cn = e.get("coverage_2std_noise_only")
+            cn = "–" if cn is None or not e.get("runs_with_geometry") else f"{100 * cn:.0f} %"
+            sg = e.get("std_geometry_pct") or {}
+            ids = p.get("identifiable_share")
+            lines.append(f"| {p['a']}={p['b']} | {q} | {c1} | {c2} | {cn} | "
+                         f"{_fmt(e['error_pct'].get('p50'))} | {_fmt(e['std_pct'].get('p50'))} | "
+                         f"{_fmt(sg.get('p50'))} | "
+                         f"{'–' if ids is None or q != 'k' else f'{100 * ids:.0f} %'} |")
     for c, modes in summary["coupled_frequencies"].items():
         lines += ["", f"## Coupled natural frequencies ({c})", "",
                   "| mode | truth (Hz, median) | error % mean | error % std | |error| max % | missed |",

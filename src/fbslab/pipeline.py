@@ -6,15 +6,20 @@ model -> virtual measurement -> modal fit -> coupling -> joint identification ->
 1. **Models.** Subsystems A and B (8 DOFs each) and the full reducer for each coupling model
    (rigid, Kramer, Nelson-Crandall), from the embedded parameters (or ``[parameters]``).
 2. **Virtual measurement** of A and B: every DOF as output, the interface DOFs and two drive
-   points as inputs, with noise relative to each FRF's RMS (``[noise]``, ``[seeds]``).
+   points as inputs, with noise relative to each FRF's RMS (``[noise]``, ``[seeds]``); by
+   default the hub DOFs are reconstructed by the virtual point transformation from sensor
+   channels and impacts on the bench of ``data/vpt.toml`` (``[measurement] rotations``).
 3. **Modal fit** of each subsystem (all references at once, consistent poles, lower residual
    for the free torsional rigid-body mode, upper residual for the 34 kHz coupling-half mode).
 4. **Coupling** of the fitted subsystems through each coupling model (LM-FBS); the noise-free
    coupling of the exact subsystem FRFs measures the method's own error (round-off).
 5. **Joint identification** from a virtually measured assembly (``[joint]``): its k and c
-   against the true values.
+   against the true values; with the virtual point, error bars that include the stated
+   geometric uncertainty (:func:`stage_geometric_uncertainty`, ``[vpt] draws``).
 6. **Comparison**: FRAC and dB errors per FRF, coupled natural frequencies (modal fit of the
    coupled prediction) against the true poles, and the report with its figures.
+7. **Error budget** of the virtual point (``[vpt] budget``): each bench error alone, then all
+   together, by the cheap path of :mod:`fbslab.vpt.budget` (:func:`stage_vpt_budget`).
 
 The computation is separated from the rendering: one ``stage_*`` function per step fills a
 :class:`RunResult` (:func:`compute`: no figure, no file; what ``fbslab mc`` repeats), and
@@ -59,15 +64,18 @@ DEFAULT_CONFIG: dict[str, Any] = {
         # Inputs of the coupled predictions (each must be measured on its subsystem).
         "coupled_inputs": ["A.theta11", "A.x1", "B.x3", "B.x4"],
         # How the hub DOFs (A.x2, A.y2, A.theta22 / B.x3, B.y3, B.theta31) are measured:
-        # "direct" (as such, with the same noise) or "virtual point" (reconstructed by the
-        # virtual point transformation from the sensors and impacts of [vpt], fbslab.vpt).
-        # Written to summary.json as measurement.rotations.
-        "rotations": "direct",
+        # "virtual point" (default: reconstructed by the virtual point transformation from the
+        # sensors and impacts of [vpt], fbslab.vpt, as a bench can) or "direct" (as such, with
+        # the same noise). Written to summary.json as measurement.rotations.
+        "rotations": "virtual point",
     },
     # The virtual point bench (used with rotations = "virtual point"): a VPT parameter file
     # shaped like fbslab/data/vpt.toml ("" = the embedded default) and overrides of its
     # [errors] table (e.g. sensor_position_std = 1e-4). The channel noise is the run's [noise].
-    "vpt": {"file": "", "errors": {}},
+    # draws: believed geometries drawn with the stated position/orientation stds to propagate
+    # them into the joint's error bars (0: noise-only error bars); budget: the error budget of
+    # the report (each bench error alone, then all together; the file's [benches] too).
+    "vpt": {"file": "", "errors": {}, "draws": 10, "budget": True},
     "fit": {"max_order": None},
     "couplings": ["rigid", "kramer", "nelson-crandall"],
     "joint": {"coupling": "kramer", "method": "forward", "band": None},
@@ -139,6 +147,11 @@ def _check_config(cfg: Mapping[str, Any]) -> None:
     rot = cfg["measurement"]["rotations"]
     if rot not in ROTATIONS:
         raise ConfigError(f"[measurement] rotations: unknown {rot!r} (one of {', '.join(ROTATIONS)})")
+    draws = cfg["vpt"]["draws"]
+    if isinstance(draws, bool) or not isinstance(draws, int) or draws < 0 or draws == 1:
+        raise ConfigError(f"[vpt] draws: expected 0 (off) or an integer >= 2, got {draws!r}")
+    if not isinstance(cfg["vpt"]["budget"], bool):
+        raise ConfigError(f"[vpt] budget: expected true or false, got {cfg['vpt']['budget']!r}")
     if cfg["joint"]["coupling"] not in ("kramer", "nelson-crandall"):
         raise ConfigError(f"[joint] coupling: {cfg['joint']['coupling']!r} has no joint to "
                           "identify (kramer or nelson-crandall)")
@@ -232,6 +245,11 @@ class Joint:
     estimate: Any             # fbslab.joint JointEstimate
     truth: list[Any]          # the true joints (fbslab.coupling Joint)
     assembly: FRF
+    vpt: Any = None           # fbslab.vpt.VPTResult of the assembly (virtual point)
+    spread: Any = None        # fbslab.vpt.budget.GeometricSpread (draws > 0)
+    #: the identification's IllConditionedWarnings held back until the verdicts are judged
+    #: against the geometric uncertainty too (:func:`stage_geometric_uncertainty`)
+    pending_warnings: list[Any] = field(default_factory=list)
 
 
 @dataclass
@@ -244,6 +262,7 @@ class RunResult:
     coupled: dict[str, Coupled]
     joint: Joint | None
     summary: dict[str, Any]   # as written to summary.json (without ``report``)
+    budget: list[dict[str, Any]] | None = None  # the VPT error budget's rows (fbslab.vpt.budget)
 
     @property
     def datasets(self) -> dict[str, FRF]:
@@ -451,10 +470,18 @@ def stage_comparison(s: Setup, m: Models, coupled: dict[str, Coupled], say: Say 
         }
 
 
-def stage_joint(s: Setup, subs: dict[str, Subsystem], say: Say = _quiet) -> Joint:
+def stage_joint(s: Setup, subs: dict[str, Subsystem], say: Say = _quiet,
+                defer_warnings: bool = False) -> Joint:
     """Stage 5: identify the joint of ``[joint] coupling`` from a virtually measured assembly
-    (seed ``[seeds] AB``) and the measured subsystems' interface DOFs."""
+    (seed ``[seeds] AB``) and the measured subsystems' interface DOFs.
+
+    ``defer_warnings``: hold the identification's :class:`~fbslab.errors.IllConditionedWarning`
+    back in ``Joint.pending_warnings`` (:func:`stage_geometric_uncertainty` re-judges the
+    verdicts against the geometric uncertainty and emits what still holds)."""
+    import warnings
+
     from . import joint as jmod
+    from .errors import IllConditionedWarning
     from .virtual import measure
 
     jc = s.config["joint"]
@@ -465,24 +492,34 @@ def stage_joint(s: Setup, subs: dict[str, Subsystem], say: Say = _quiet) -> Join
     say(f"joint identification ({c}, method {jc['method']}): measuring the assembly")
     full = reducer.full_model(s.params, c)
     dofs = iface_a + iface_b
+    res_ab = None
     if s.vpt is not None:  # both hubs instrumented, as on the subsystems
         from . import vpt
 
-        assembly = vpt.measure_interface(
+        res_ab = vpt.measure_interface(
             full, s.freq, dofs, dofs, hubs=[s.vpt.hubs["A"], s.vpt.hubs["B"]],
             layouts=[s.vpt.layouts["A"], s.vpt.layouts["B"]], errors=s.vpt.errors,
             seed=int(s.config["seeds"]["AB"]), dof_scale=s.dof_scale,
-            decouple_sensor_mass=s.vpt.decouple_sensor_mass)
+            decouple_sensor_mass=s.vpt.decouple_sensor_mass, return_result=True)
+        assembly = res_ab.frf
     else:
         assembly = measure(full, s.freq, dofs, dofs, noise=s.noise,
                            seed=int(s.config["seeds"]["AB"]), dof_scale=s.dof_scale)
     sub_frfs = [subs["A"].measured.select(iface_a, iface_a),
                 subs["B"].measured.select(iface_b, iface_b)]
     band = tuple(jc["band"]) if jc["band"] else None
+    held: list[Any] = []
     try:
-        est = jmod.identify_joint(assembly, sub_frfs, pairs, method=jc["method"], band=band)
+        with warnings.catch_warnings(record=True) as rec:
+            warnings.simplefilter("always")
+            est = jmod.identify_joint(assembly, sub_frfs, pairs, method=jc["method"], band=band)
     except FbslabError as exc:
         raise FbslabError(f"joint identification failed: {exc}") from None
+    for w in rec:
+        if defer_warnings and issubclass(w.category, IllConditionedWarning):
+            held.append(w.message)
+        else:
+            warnings.warn(w.message, stacklevel=2)
     out = est.to_dict()
     truth = {(j.a, j.b): j for j in joints}
     for p in out["pairs"]:
@@ -491,7 +528,155 @@ def stage_joint(s: Setup, subs: dict[str, Subsystem], say: Say = _quiet) -> Join
         p["k_error_pct"] = 100 * (p["k"] - j.k) / j.k
         p["c_error_pct"] = 100 * (p["c"] - j.c) / j.c if j.c else None
     out["coupling"] = c
-    return Joint(out, est, list(joints), assembly)
+    return Joint(out, est, list(joints), assembly, res_ab, pending_warnings=held)
+
+
+def stage_geometric_uncertainty(s: Setup, subs: dict[str, Subsystem], joint: Joint,
+                                say: Say = _quiet) -> None:
+    """Stage 5b (virtual point, ``[vpt] draws`` > 0): the stated geometric uncertainty of the
+    bench propagated into the joint's error bars.
+
+    The same raw channel/impact data are re-reduced with ``draws`` believed geometries drawn
+    with the stated position/orientation stds (:func:`fbslab.vpt.budget.geometric_spread`,
+    identification by the run's method and noise level); the spread of k (c) is the geometric part, combined
+    with the identification's own standard error in quadrature (GUM 5.1.2). Each pair of
+    ``joint.summary`` gains ``k_std_noise`` (the identification's), ``k_std_geometry`` and
+    ``k_std`` becomes their combination (likewise c); ``geometric_uncertainty`` says how.
+    """
+    from .vpt import budget as vbudget
+
+    draws = int(s.config["vpt"]["draws"])
+    if not _geometric_draws(s) or joint.vpt is None:
+        _flush_warnings(joint, None)
+        return
+    geo = [src for src in vbudget.GEOMETRIC if src in s.vpt.errors.active()]
+    say(f"joint error bars: re-reducing the raw data with {draws} drawn geometries")
+    jc = s.config["joint"]
+    pairs = [(p["a"], p["b"]) for p in joint.summary["pairs"]]
+    spread = vbudget.geometric_spread(
+        {"A": subs["A"].vpt, "B": subs["B"].vpt, "AB": joint.vpt}, s.vpt.hubs, s.vpt.layouts,
+        s.vpt.errors, pairs, draws=draws, method=jc["method"],
+        band=tuple(jc["band"]) if jc["band"] else None, noise_level=_noise_level(s),
+        decouple_sensor_mass=s.vpt.decouple_sensor_mass)
+    joint.spread = spread
+    for i, p in enumerate(joint.summary["pairs"]):
+        for q in ("k", "c"):
+            noise_std = p.get(f"{q}_std")
+            geo_std = float(getattr(spread, f"{q}_std")[i])
+            p[f"{q}_std_noise"] = noise_std
+            p[f"{q}_std_geometry"] = geo_std
+            if noise_std is not None and np.isfinite(geo_std):
+                p[f"{q}_std"] = float(np.hypot(noise_std, geo_std))
+        if p.get("k_std"):
+            p["k_z"] = (p["k"] - p["k_true"]) / p["k_std"]
+    joint.summary["geometric_uncertainty"] = {
+        "draws": draws, "failed": spread.failed, "not_identifiable": spread.flagged,
+        "method": spread.method,
+        "sources": geo,
+        "combination": "k_std = sqrt(k_std_noise^2 + k_std_geometry^2) (likewise c)",
+        "k_draws": spread.k[:, 0].tolist() if spread.k.size else [],
+        "verdicts": "judged against noise and geometry (fbslab.joint.geometric_verdicts)",
+    }
+    _judge_with_geometry(joint, spread)
+
+
+def _geometric_draws(s: Setup) -> bool:
+    """Whether :func:`stage_geometric_uncertainty` will draw geometries for this run."""
+    if s.vpt is None or int(s.config["vpt"]["draws"]) == 0:
+        return False
+    from .vpt import budget as vbudget
+
+    return any(src in s.vpt.errors.active() for src in vbudget.GEOMETRIC)
+
+
+def _judge_with_geometry(joint: Joint, spread: Any) -> None:
+    """Re-judge the joint's verdicts against noise and the geometric spread of the draws
+    (:func:`fbslab.joint.geometric_verdicts`): ``joint.estimate`` and ``joint.summary``
+    (``identifiable``, ``reason``, ``diagnostics``, ``adequacy``, ``warnings``) follow."""
+    from . import joint as jmod
+
+    est = joint.estimate
+    if not est.verdicts or spread.m is None:
+        _flush_warnings(joint, None)
+        return
+    rows = joint.summary["pairs"]
+    k = np.array([p["k"] for p in rows], float)
+    k_std = np.array([p["k_std"] for p in rows], float)
+    verd, ad = jmod.geometric_verdicts(est.verdicts, est.adequacy, k, k_std, spread.m,
+                                       spread.m_all, model_requested=est.model)
+    est.verdicts, est.adequacy = verd, ad
+    for p, v in zip(rows, verd):
+        p["identifiable"], p["reason"] = v.identifiable, v.reason
+        p["diagnostics"] = v.to_dict()
+    if ad is not None:
+        joint.summary["adequacy"] = ad.to_dict()
+    _flush_warnings(joint, verd)
+
+
+def _flush_warnings(joint: Joint, verdicts: list[Any] | None) -> None:
+    """Emit the held-back warnings of the identification; with re-judged ``verdicts``, the
+    per-pair "not identifiable" ones are replaced by those of the new verdicts (also in
+    ``joint.summary["warnings"]``)."""
+    import warnings
+
+    from .errors import IllConditionedWarning
+
+    held, joint.pending_warnings = joint.pending_warnings, []
+    msgs = [str(m) for m in held]
+    if verdicts is not None:
+        old = [m for m in msgs if m.startswith("joint ") and ": not identifiable: " in m]
+        msgs = [m for m in msgs if m not in old]
+        new = [f"joint {v.a}={v.b}: not identifiable: {v.reason}" for v in verdicts
+               if not v.identifiable]
+        msgs += new
+        summ = [m for m in joint.summary.get("warnings", []) if m not in old] + new
+        joint.summary["warnings"] = summ
+        joint.estimate.info.warnings = summ
+    for m in msgs:
+        warnings.warn(m, IllConditionedWarning, stacklevel=3)
+
+
+def _benches(s: Setup) -> dict[str, Any]:
+    """The benches of the error budget: the run's (``"default"``, or ``"run"`` when
+    ``[vpt] errors`` overrides it), then the VPT file's ``[benches]``."""
+    name = "run" if s.config["vpt"].get("errors") else "default"
+    return {name: s.vpt.errors, **s.vpt.benches}
+
+
+def stage_vpt_budget(s: Setup, m: Models, subs: dict[str, Subsystem],
+                     coupled: dict[str, Coupled], say: Say = _quiet) -> list[dict[str, Any]]:
+    """Stage 7 (virtual point, ``[vpt] budget``): the error budget of the bench, each error
+    alone and all together, for the run's bench and every ``[benches]`` of the VPT file
+    (noise-free, the run's seeds; :func:`fbslab.vpt.budget.error_budget`, its cheap path)."""
+    from .vpt import budget as vbudget
+
+    band = s.band
+    jc = s.config["joint"]
+    couplings = {}
+    for c, d in coupled.items():
+        rigid, joints = reducer.interface(s.params, c)
+        tf = m.truth[c].modes().natural_frequencies_hz
+        couplings[c] = (list(rigid) + list(joints), m.truth[c], d.truth,
+                        _distinct(tf[(tf >= band[0]) & (tf <= band[1])]))
+    _, joints = reducer.interface(s.params, jc["coupling"])
+    meas = s.config["measurement"]
+    return vbudget.error_budget(
+        _benches(s), freq=s.freq,
+        subsystems={"A": (m.A, list(meas["A_inputs"])), "B": (m.B, list(meas["B_inputs"]))},
+        exact={n: subs[n].exact for n in ("A", "B")}, hubs=s.vpt.hubs, layouts=s.vpt.layouts,
+        seeds={k: int(v) for k, v in s.config["seeds"].items()}, couplings=couplings,
+        assembly=reducer.full_model(s.params, jc["coupling"]),
+        pairs=[(j.a, j.b) for j in joints], k_true=[j.k for j in joints], labels=m.labels,
+        coupled_inputs=m.coupled_inputs, decouple_sensor_mass=s.vpt.decouple_sensor_mass,
+        band=tuple(jc["band"]) if jc["band"] else None, noise_level=_noise_level(s), say=say)
+
+
+def _noise_level(s: Setup) -> float | None:
+    """The relative noise level of the run's channels (None: noise-free, estimated)."""
+    from .vpt.measure import _noise_level as level
+
+    v = level(s.vpt.errors) if s.vpt is not None else 0.0
+    return v if v > 0 else None
 
 
 def _measurement_summary(cfg: Mapping[str, Any], subs: dict[str, Subsystem]) -> dict[str, Any]:
@@ -505,13 +690,16 @@ def _measurement_summary(cfg: Mapping[str, Any], subs: dict[str, Subsystem]) -> 
 
 
 def compute(config: str | Path | Mapping[str, Any] | Setup | None = None, *,
-            raw: bool = True, say: Say = _quiet) -> RunResult:
+            raw: bool = True, budget: bool | None = None, say: Say = _quiet) -> RunResult:
     """The main job's computation: every stage, no figure and no file.
 
     Parameters
     ----------
     config : TOML path, mapping shaped like :data:`DEFAULT_CONFIG`, a :class:`Setup`, or None
     raw : also couple the raw noisy FRFs (the ``*_raw`` figures of the comparison)
+    budget : with the virtual point, also propagate the geometric uncertainty into the joint's
+        error bars (``[vpt] draws``) and compute the error budget (``[vpt] budget``); default:
+        as ``raw`` (off in the lean repetitions of ``fbslab mc``)
     say : callable receiving one progress message per step
 
     Returns
@@ -528,7 +716,15 @@ def compute(config: str | Path | Mapping[str, Any] | Setup | None = None, *,
     stage_fit(s, m, subs, say)
     coupled = stage_coupling(s, m, subs, raw=raw, say=say)
     stage_comparison(s, m, coupled, say)
-    joint = stage_joint(s, subs, say)
+    extras = raw if budget is None else budget
+    joint = stage_joint(s, subs, say, defer_warnings=bool(extras) and _geometric_draws(s))
+    budget_rows = None
+    if s.vpt is not None and extras:
+        stage_geometric_uncertainty(s, subs, joint, say)
+        if cfg["vpt"]["budget"]:
+            tb = time.perf_counter()
+            budget_rows = stage_vpt_budget(s, m, subs, coupled, say)
+            budget_s = time.perf_counter() - tb
 
     rows = [d.row for d in coupled.values()]
     summary: dict[str, Any] = {
@@ -543,8 +739,17 @@ def compute(config: str | Path | Mapping[str, Any] | Setup | None = None, *,
         "frac_min": min(r["frac_min"] for r in rows),
         "joint": joint.summary,
     }
+    if budget_rows is not None:
+        summary["measurement"]["error_budget"] = {
+            "rows": budget_rows,
+            "benches": {n: e.to_dict() for n, e in _benches(s).items()},
+            "path": "noise-free, the run's seeds; no modal fit: coupled raw VPT FRFs, "
+                    "frequencies from mode-indicator peaks against the truth's, joint by the "
+                    "run's method with the run's noise level as weights (fbslab.vpt.budget)",
+            "runtime_s": budget_s,
+        }
     summary["runtime_s"] = time.perf_counter() - t0
-    return RunResult(s, m, subs, coupled, joint, summary)
+    return RunResult(s, m, subs, coupled, joint, summary, budget_rows)
 
 
 def render(result: RunResult, out: str | Path, *, say: Say = _quiet) -> Path:

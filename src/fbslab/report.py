@@ -15,7 +15,7 @@ if TYPE_CHECKING:  # pragma: no cover
 #: Maps the final path of an output to the path to write it to (``OutputSet.path``).
 PathFor = Callable[[Path], Path]
 
-__all__ = ["TARGETS", "write_report"]
+__all__ = ["TARGETS", "write_report", "budget_table"]
 
 #: Headline targets of the main job (issue 6): key -> (comparison, bound, description).
 TARGETS: dict[str, tuple[str, float, str]] = {
@@ -78,7 +78,8 @@ def _figures(outdir: Path, result: RunResult, path_for: PathFor) -> dict[str, st
         panels = []
         titles = []
         for o, i in dofs:
-            curves = [Curve.from_frf(meas, o, i, f"measured ({noise_text})", **meas_style)]
+            how = " by virtual point" if sub.vpt is not None and o in _hub_dofs(result) else ""
+            curves = [Curve.from_frf(meas, o, i, f"measured{how} ({noise_text})", **meas_style)]
             if truth is not None:
                 curves.append(Curve.from_frf(truth, o, i, "truth (exact)", **truth_style))
             curves.append(Curve.from_frf(regen, o, i, "fitted modal model", **fit_style))
@@ -126,15 +127,153 @@ def _figures(outdir: Path, result: RunResult, path_for: PathFor) -> dict[str, st
     if result.joint is not None:
         from .plot.joint import joint_figure
 
-        fig = joint_figure(result.joint.estimate, result.joint.truth,
-                           title="Identified joint against the truth")
+        title = "Identified joint against the truth"
+        geo = result.joint.summary.get("geometric_uncertainty")
+        if geo:  # the panels' error bars are the identification's own (noise)
+            k0 = result.joint.summary["pairs"][0]
+            title += (f"\npanels: noise-only error bars\n"
+                      f"with the stated geometry: k ± {k0['k_std']:.3g}")
+        fig = joint_figure(result.joint.estimate, result.joint.truth, title=title)
         save(fig, "joint")
     return paths
+
+
+def _hub_dofs(result: RunResult) -> set[str]:
+    """The DOFs reconstructed by the virtual point (empty when measured directly)."""
+    vs = result.setup.vpt
+    return set() if vs is None else {d for h in vs.hubs.values() for d in h.dofs}
 
 
 def _pct(rows: Sequence[Mapping[str, Any]], keys: Sequence[str]) -> list[dict[str, Any]]:
     """Copies of ``rows`` with the fractions under ``keys`` in percent."""
     return [{**r, **{k: 100 * r[k] for k in keys if r.get(k) is not None}} for r in rows]
+
+
+def _bench_text(e: Mapping[str, Any]) -> str:
+    """One line describing a bench (BenchErrors.to_dict())."""
+    return (f"sensors {e['sensor_position_std'] * 1e3:g} mm, "
+            f"{np.degrees(e['sensor_orientation_std']):.3g}°; impacts "
+            f"{e['impact_position_std'] * 1e3:g} mm, {np.degrees(e['impact_direction_std']):.3g}°; "
+            f"sensor mass {'on' if e['mass_loading'] else 'off'}; local mounts "
+            + (f"{e['flexibility_hz'] / 1e3:g} kHz ± {e['flexibility_scatter']:.0%}"
+               if e.get("flexibility_hz") else "rigid"))
+
+
+_ROTATIONS_TEXT = {"direct": "measured directly",
+                   "virtual point": "reconstructed by the virtual point transformation"}
+
+_SOURCE_TEXT = {"sensor_position": "sensor position", "sensor_orientation": "sensor orientation",
+                "impact_position": "impact position", "impact_direction": "impact direction",
+                "flexibility": "local flexibility", "noise": "noise", "all": "**all together**"}
+
+
+def _mark(value: float | None, key: str, spec: str) -> str:
+    """The value, bold when it breaks its target (TARGETS)."""
+    if value is None or not np.isfinite(value):
+        return "–"
+    text = format(float(value), spec)
+    return text if _ok(key, value) == "met" else f"**{text}**"
+
+
+def budget_table(summary: Mapping[str, Any]) -> str:
+    """The VPT error budget of a run's summary as a Markdown table ("" if none)."""
+    eb = summary.get("measurement", {}).get("error_budget")
+    if not eb:
+        return ""
+    head = ("| bench | error source | coupled f shift, max % | FRAC min | FRAC min, kramer | "
+            "k error % | path |")
+    out = [head, "|---|---|---|---|---|---|---|"]
+    f_key, k_key = "natural_frequency_error_max_pct", "joint_k_error_max_pct"
+
+    def kmark(v: float | None) -> str:
+        if v is None or not np.isfinite(v):
+            return "–"
+        text = f"{v:+.3f}"
+        return text if _ok(k_key, abs(v)) == "met" else f"**{text}**"
+
+    for r in eb["rows"]:
+        src = _SOURCE_TEXT.get(r["source"], r["source"])
+        out.append(f"| {r['bench']} | {src}{' (as above)' if r.get('same_as_above') else ''} | "
+                   f"{_mark(r['f_shift_max_pct'], f_key, '.3f')} | "
+                   f"{_mark(r['frac_min'], 'frac_min', '.4f')} | "
+                   f"{_fmt(r.get('frac_min_kramer'), '.4f')} | {kmark(r['k_error_pct'])} | "
+                   f"{r['path']} |")
+    pairs = summary.get("joint", {}).get("pairs", [])
+    k = pairs[0] if pairs else {}
+    kz = f" (z {k['k_z']:+.2f})" if "k_z" in k else ""
+    name = next(iter(eb["benches"]), "default")
+    out.append(f"| {name} | **the run itself**: all + noise, fitted | "
+               f"{_mark(summary[f_key], f_key, '.3f')} (fitted poles) | "
+               f"{_mark(summary['frac_min'], 'frac_min', '.4f')} | "
+               f"{_fmt(summary['coupling'].get('kramer', {}).get('frac_min'), '.4f')} | "
+               f"{kmark(k.get('k_error_pct'))}{kz} | full |")
+    return "\n".join(out)
+
+
+def _vpt_section(result: RunResult, figs: Mapping[str, str]) -> list[str]:
+    """The report's virtual-point section: bench, layout, consistency, error budget."""
+    summary = result.summary
+    meas = summary.get("measurement", {})
+    vp = meas.get("virtual_point")
+    if not vp:
+        return []
+    vs = result.setup.vpt
+    errors = vs.errors.to_dict()
+    lines = [
+        "",
+        "## Virtual point: the hub DOFs from sensors and impacts",
+        "",
+        "The hub DOFs (A.x2, A.y2, A.theta22 / B.x3, B.y3, B.theta31) are not measured as "
+        "such: they are reconstructed by the virtual point transformation (de Klerk, Rixen, "
+        "Voormeeren 2008; van der Seijs et al. 2013) from the sensor channels and impacts on "
+        f"each hub (fbslab/data/vpt.toml, `[vpt]`). Bench: {_bench_text(errors)}; "
+        f"{summary['config']['noise']['level'] * 100:g} % channel noise; the known sensor masses "
+        f"{'decoupled' if vs.decouple_sensor_mass else 'left on'}.",
+        "",
+        f"![layout]({figs['vpt_layout']})",
+        "",
+        "Consistency: the part of the channels (sensors) or impacts the rigid interface modes "
+        "cannot explain, per line (figure) and over the band (table). `chi` is that residual's "
+        "power over the noise it should have (1 when only noise; a hub is flagged above the "
+        "threshold): geometry errors and local flexibility raise it.",
+        "",
+        "| hub | kind | chi (band) | threshold | consistent | cond |",
+        "|---|---|---|---|---|---|",
+    ]
+    for per in vp.values():
+        for h2, kinds in per.items():
+            for kind, c in kinds.items():
+                lines.append(f"| {h2} | {kind} | {_fmt(c.get('chi_band'))} | "
+                             f"{_fmt(c.get('chi_threshold'))} | "
+                             f"{'yes' if c.get('consistent') else '**no**'} | "
+                             f"{_fmt(c.get('cond'))} |")
+    lines += ["", f"![consistency]({figs['vpt_consistency']})", ""]
+    eb = meas.get("error_budget")
+    if eb:
+        benches = "; ".join(f"**{n}**: {_bench_text(e)}" for n, e in eb["benches"].items())
+        lines += [
+            "### Error budget",
+            "",
+            f"Each bench error alone, then all together, for the benches {benches}. Each row "
+            "is the chain without noise and without the modal fit (noise-free data need none), "
+            "with the run's seeds (the same drawn errors): the reconstructed subsystem FRFs are "
+            "coupled through every coupling model; `coupled f shift` is the largest shift of a "
+            "coupled natural frequency (peak of a mode indicator on ±0.6 % windows around each "
+            "true mode, against the same indicator of the truth), `FRAC min` the worst FRAC "
+            "over every coupled FRF of every coupling, `k error` the Kramer joint's k identified "
+            "from the VPT-measured assembly (the run's method, the run's noise level as its "
+            "weights). `path`: `maps` = geometric errors alone act as constant 3×3 maps on the "
+            "exact FRFs (no model solved again), `bench` = the bench model measured again. "
+            "The sensor masses alone are not a row: they are decoupled exactly (to round-off). "
+            "Noise alone is not a row either (it needs the modal fit, the run's dearest step): "
+            "the last row is the run itself (noise and fit included), and "
+            "`[measurement] rotations = \"direct\"` gives the noise-only chain. Bold: a target missed "
+            f"(f ≤ 0.5 %, FRAC ≥ 0.99, |k| ≤ 5 %). Computed in {eb['runtime_s']:.1f} s.",
+            "",
+            budget_table(summary),
+            "",
+        ]
+    return lines
 
 
 def write_report(outdir: str | Path, result: RunResult, path_for: PathFor | None = None) -> Path:
@@ -191,44 +330,15 @@ def write_report(outdir: str | Path, result: RunResult, path_for: PathFor | None
         lines.append("")
         lines.append(f"Coupled modes in band not found by the modal fit of the prediction: "
                      f"{summary['modes_missed']} (see the tables below).")
-    vp = summary.get("measurement", {}).get("virtual_point")
-    if vp:
-        lines += [
-            "",
-            "## Virtual point: the hub DOFs from sensors and impacts",
-            "",
-            "The hub DOFs (A.x2, A.y2, A.theta22 / B.x3, B.y3, B.theta31) are not measured as "
-            "such: they are reconstructed by the virtual point transformation (de Klerk, Rixen, "
-            "Voormeeren 2008; van der Seijs et al. 2013) from the hub's sensor channels and "
-            f"impacts, with the bench errors {', '.join(result.setup.vpt.errors.active()) or 'none'}"
-            " (fbslab/data/vpt.toml, `[vpt]`). A hub is consistent when the band indicator chi "
-            "(residual power of the channels the rigid interface modes cannot explain, over the "
-            "noise it should have) stays below its threshold; an inconsistent hub means that "
-            "the reconstruction carries errors beyond the noise (geometry, local flexibility), "
-            "which the fit and the joint error bars do not include.",
-            "",
-            "| hub | kind | chi (band) | threshold | consistent | cond |",
-            "|---|---|---|---|---|---|",
-        ]
-        for per in vp.values():
-            for h2, kinds in per.items():
-                for kind, c in kinds.items():
-                    lines.append(f"| {h2} | {kind} | {_fmt(c.get('chi_band'))} | "
-                                 f"{_fmt(c.get('chi_threshold'))} | "
-                                 f"{'yes' if c.get('consistent') else '**no**'} | "
-                                 f"{_fmt(c.get('cond'))} |")
-        lines += ["", f"![layout]({figs['vpt_layout']})", "",
-                  f"![consistency]({figs['vpt_consistency']})",
-                  "", "The error budget per bench error (each alone, then all together) is "
-                  "printed by `python benchmarks/vpt_budget.py` (README, virtual point)."]
+    lines += _vpt_section(result, figs)
     lines += [
         "",
         "## 1. Subsystems: virtual measurement and modal fit",
         "",
         "Each subsystem is measured at all 8 DOFs for the excitations "
         f"A: {', '.join(cfg['measurement']['A_inputs'])}; "
-        f"B: {', '.join(cfg['measurement']['B_inputs'])} (rotational DOFs measured "
-        f"{cfg['measurement'].get('rotations', 'direct')}); "
+        f"B: {', '.join(cfg['measurement']['B_inputs'])} (hub DOFs: "
+        f"{_ROTATIONS_TEXT.get(cfg['measurement'].get('rotations', 'direct'))}); "
         "the modes are fitted to all references at once (LSCF poles from sdypy-EMA, fbslab's "
         "automatic stabilisation picker, output-error pole refinement, LSFD residues with a lower "
         "residual for the free torsional rigid-body mode and an upper residual for the 34 kHz "
@@ -297,6 +407,25 @@ def write_report(outdir: str | Path, result: RunResult, path_for: PathFor | None
                 ("c_error_pct", "c error %", ".1f")]),
             "",
         ]
+        geo = joint.get("geometric_uncertainty")
+        if geo:
+            lines += [
+                "The error bars include the bench's stated geometric uncertainty: the same raw "
+                f"channel/impact data re-reduced with {geo['draws']} believed geometries drawn "
+                "with the stated position and orientation stds "
+                f"({', '.join(s.replace('_', ' ') for s in geo['sources'])}), the joint "
+                f"identified again on each (method `{geo['method']}`); "
+                "`k std = sqrt(noise² + geometry²)` (JCGM 101 Monte Carlo, GUM 5.1.2).",
+                "",
+                _table(joint["pairs"], [
+                    ("a", "a", ""), ("k_std_noise", "k std, noise", ".3g"),
+                    ("k_std_geometry", "k std, geometry", ".3g"), ("k_std", "k std, total", ".3g"),
+                    ("k_z", "error / total std", ".2f"),
+                    ("c_std_noise", "c std, noise", ".2g"),
+                    ("c_std_geometry", "c std, geometry", ".2g")]),
+                "",
+            ]
+            lines += _joint_verdicts(joint)
         if "joint" in figs:
             lines += [f"![joint]({figs['joint']})", ""]
     lines += [
@@ -311,3 +440,32 @@ def write_report(outdir: str | Path, result: RunResult, path_for: PathFor | None
     report = outdir / "report.md"
     path_for(report).write_text("\n".join(lines), "utf-8")
     return report
+
+
+def _joint_verdicts(joint: Mapping[str, Any]) -> list[str]:
+    """The joint's verdicts judged against noise and geometry (fbslab.joint.geometric_verdicts):
+    one row per pair, the noise-only verdict beside it."""
+    rows = []
+    for p in joint.get("pairs", []):
+        g = (p.get("diagnostics") or {}).get("geometry")
+        if not g:
+            continue
+        z, pv, sh = g.get("inertance_z"), g.get("inertance_p"), g.get("k_shift_in_std")
+        rows.append(
+            f"| {p['a']}={p['b']} | {'yes' if p['identifiable'] else '**no**'} | "
+            f"{'yes' if g['noise_only']['identifiable'] else 'no'} | "
+            f"{'–' if z is None else f'{z:+.2f}'} | {'–' if pv is None else f'{pv:.2g}'} | "
+            f"{'–' if sh is None else f'{sh:.2f}'} | {p.get('reason') or ''} |")
+    if not rows:
+        return []
+    return [
+        "Verdicts judged against noise **and** the stated geometry: the score test's one-step "
+        "joint inertance over its total std (noise and the draws' spread; Student's t with the "
+        "Welch-Satterthwaite dof), a significant inertance a reason only when the k shift it "
+        "explains exceeds one total std of k (`fbslab.joint.geometric_verdicts`).",
+        "",
+        "| pair | identifiable | noise only | inertance z | p | k shift / std | reason |",
+        "|---|---|---|---|---|---|---|",
+        *rows,
+        "",
+    ]

@@ -27,22 +27,36 @@ the weighted Jacobian ``J`` at the solution: ``Cov(theta) = (J^T J)^-1``, the ta
 uncertainties taken as known), the correlation matrix, and an identifiability report: the
 singular values of ``J`` and the parameter combinations (right singular vectors) that the
 targets cannot separate.
+
+What the standard errors include: the targets' stated deviations only. For modes fitted to
+measured FRFs (:meth:`ModalTarget.from_modal_model`) those are the fit's own standard errors
+(:mod:`fbslab.modal.uncertainty`, propagated from the FRF noise); a model-form error (what the
+family cannot represent) is added in quadrature with ``ModalTarget.model_rel_std``. The
+covariance is not scaled by the reduced chi-square unless asked (``scale_covariance=True``:
+the Birge ratio, for deviations known only up to a factor); the chi-square, its degrees of
+freedom and p-value are reported (:attr:`UpdateResult.chi2`) as the check of the stated
+deviations and of the model form. Measured (``benchmarks/updating_coverage.py``): a 6-DOF
+network in two mass configurations, modes fitted to FRFs with 1 % noise, 8 stiffnesses
+updated from +-30 %: the truth within 2 reported errors in about 95 % of (seed, parameter)
+cases, z-scores of standard deviation 1.
 """
 
 from __future__ import annotations
 
 import copy
 import math
+import warnings
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 import pandas as pd
 import scipy.linalg as sla
+import scipy.stats
 from scipy.optimize import least_squares, linear_sum_assignment
 
-from .errors import ConfigError, ValidationError
+from .errors import ConfigError, FitError, ValidationError
 from .frf import FRF, QUANTITIES
 from .models import LumpedModel
 
@@ -212,9 +226,16 @@ class ModalTarget:
         a callable ``pairing(model, f_hz, phi, target_hz) -> indices`` (one elastic model
         mode index per elastic target) for a caller's rule (e.g. :func:`pair_by_kind`).
     min_mac : float
-        A MAC-paired target whose MAC is below this has no pair (error).
+        A MAC-paired target whose MAC with its model mode is below this at the solution has
+        no pair (error; at the start, far from the solution, close modes may be mixed: the
+        assignment alone pairs them).
     name : str, optional
         Label of the target in the tables (default the model key).
+    model_rel_std : float
+        Relative standard deviation of the model-form error (what the family cannot
+        represent: discretisation, non-proportional damping, joints), added in quadrature:
+        the weight of mode r is ``1 / (std_hz_r^2 + (model_rel_std f_r)^2)``. Default 0 (the
+        family is the true model form), which is right only when it is.
     """
 
     frequencies_hz: Sequence[float]
@@ -226,6 +247,7 @@ class ModalTarget:
     pairing: str | Callable[..., Any] = "auto"
     min_mac: float = 0.5
     name: str | None = None
+    model_rel_std: float = 0.0
 
     def __post_init__(self) -> None:
         name = self.name or self.model
@@ -242,6 +264,11 @@ class ModalTarget:
         if not np.all(np.isfinite(std[el])) or np.any(std[el] <= 0):
             raise ValidationError(f"target {name}: std_hz must be finite and > 0 for every "
                                   f"nonzero frequency, got {std.tolist()}")
+        mrs = self.model_rel_std
+        if isinstance(mrs, bool) or not isinstance(mrs, int | float | np.floating) \
+                or not (math.isfinite(mrs) and mrs >= 0):
+            raise ValidationError(f"target {name}: model_rel_std must be finite and >= 0, "
+                                  f"got {mrs!r}")
         self.std_hz = std
         if self.shapes is not None:
             s = np.asarray(self.shapes)
@@ -262,6 +289,63 @@ class ModalTarget:
     @property
     def label(self) -> str:
         return self.name or self.model
+
+    @property
+    def total_std_hz(self) -> np.ndarray:
+        """``sqrt(std_hz^2 + (model_rel_std f)^2)`` in Hz, shape (n_t,): the standard
+        deviation that weights each mode's residual."""
+        f = np.asarray(self.frequencies_hz)
+        return np.sqrt(np.asarray(self.std_hz) ** 2 + (self.model_rel_std * f) ** 2)
+
+    @classmethod
+    def from_modal_model(cls, modal: Any, model: str = "model", *,
+                         std_hz: float | Sequence[float] | None = None,
+                         modes: Sequence[int] | None = None, pairing: str | Callable[..., Any]
+                         = "auto", min_mac: float = 0.5, model_rel_std: float = 0.0,
+                         name: str | None = None) -> ModalTarget:
+        """The modes fitted to measured FRFs (:func:`fbslab.modal.fit`) as a target.
+
+        Parameters
+        ----------
+        modal : fbslab.modal.ModalModel
+            Fitted modal model: its undamped natural frequencies ``|lambda_r| / 2 pi`` (Hz)
+            are the targets (the eigenfrequencies of ``K phi = lambda M phi`` exactly when
+            the damping is classical), its complex shapes at :attr:`~ModalModel.dofs` (when
+            the measured block holds a driving point) pair the modes by MAC.
+        model : str
+            Key of the family's model the FRFs were measured on.
+        std_hz : float or sequence, optional
+            Standard deviation of each frequency in Hz; default the fit's own standard
+            errors ``modal.natural_frequencies_std_hz`` (propagated from the FRF noise by
+            the fit; a :class:`ValidationError` if the modal model has none).
+        modes : sequence of int, optional
+            Indices of the fitted modes to use (default all).
+        pairing, min_mac, model_rel_std, name
+            As for :class:`ModalTarget`.
+        """
+        f = np.asarray(modal.frequencies_hz, dtype=float)
+        idx = np.arange(f.size) if modes is None else np.asarray(modes, dtype=int)
+        if idx.ndim != 1 or idx.size == 0 or idx.min() < 0 or idx.max() >= f.size:
+            raise ValidationError(f"target {name or model}: modes must index the "
+                                  f"{f.size} fitted modes 0..{f.size - 1}, got {modes!r}")
+        if std_hz is None:
+            sd = getattr(modal, "natural_frequencies_std_hz", None)
+            if sd is None:
+                raise ValidationError(f"target {name or model}: the modal model carries no "
+                                      "standard errors of its frequencies; pass std_hz")
+            sd = np.asarray(sd, dtype=float)[idx]
+            bad = np.flatnonzero(~(np.isfinite(sd) & (sd > 0)))
+            if bad.size:
+                j = int(idx[bad[0]])
+                raise ValidationError(f"target {name or model}: fitted mode {j + 1} "
+                                      f"({f[j]:g} Hz) has no standard error (the fit does not "
+                                      "trust it); pass std_hz or leave it out with modes=")
+        else:
+            sd = np.broadcast_to(np.asarray(std_hz, dtype=float), f.shape)[idx]
+        shapes = None if modal.shapes is None else np.asarray(modal.shapes)[:, idx]
+        return cls(f[idx], std_hz=sd, model=model, shapes=shapes,
+                   labels=None if shapes is None else list(modal.dofs), pairing=pairing,
+                   min_mac=min_mac, name=name, model_rel_std=model_rel_std)
 
 
 @dataclass
@@ -437,10 +521,11 @@ class _Problem:
     def evaluate(self, theta: np.ndarray, jacobian: bool = True, strict: bool = False
                  ) -> dict[str, Any]:
         """Residuals, Jacobian and the paired modes at ``theta``; ``strict``: a MAC-paired
-        target below ``min_mac`` is an error (at the start; during the iterations a trial
-        step may pass through mixed modes and is simply paired by the assignment)."""
+        target below ``min_mac`` is an error (at the solution; at the start and during the
+        iterations the modes of a model far from the targets may be rotated among close
+        modes, and are simply paired by the assignment)."""
         key = theta.tobytes()
-        if self._cache is not None and self._cache[0] == key and (
+        if not strict and self._cache is not None and self._cache[0] == key and (
                 self._cache[1]["J"] is not None or not jacobian):
             return self._cache[1]
         models = self.models(theta)
@@ -515,7 +600,7 @@ class _Problem:
     def _modal(self, t: ModalTarget, model: LumpedModel, d, strict: bool = False):
         lam, f, phi, n_rigid = _elastic(model)
         el, idx, mac = self._pair(t, model, f, phi, n_rigid, strict)
-        sd = t.std_hz[el]
+        sd = t.total_std_hz[el]
         r = (f[idx] - t.frequencies_hz[el]) / sd
         J = None
         if d is not None:
@@ -597,6 +682,21 @@ class UpdateResult:
     success : bool
     message : str
     n_evaluations : int
+    chi2 : float
+        ``sum(r^2)`` of the normalised residuals at the solution (priors included).
+    dof : int
+        ``n_residuals`` minus the number of free parameters (not at a bound).
+    reduced_chi2 : float
+        ``chi2 / dof`` (NaN if ``dof <= 0``): about 1 when the stated standard deviations
+        and the model form are right.
+    chi2_p_value : float
+        ``P(X >= chi2)`` for ``X ~ chi2(dof)`` (valid for a problem nearly linear over the
+        errors).
+    covariance_scaled : bool
+        The covariance was multiplied by ``reduced_chi2`` (``update(scale_covariance=True)``).
+    pre_update : UpdateResult or None
+        The frequency stage of ``update(frf_start="modes")`` (its values are the start of
+        the FRF update).
     """
 
     names: list[str]
@@ -618,6 +718,12 @@ class UpdateResult:
     message: str
     n_evaluations: int
     family: ModelFamily = field(repr=False, default=None)  # type: ignore[assignment]
+    chi2: float = math.nan
+    dof: int = 0
+    reduced_chi2: float = math.nan
+    chi2_p_value: float = math.nan
+    covariance_scaled: bool = False
+    pre_update: UpdateResult | None = field(default=None, repr=False)
 
     def table(self, which: str = "parameters") -> pd.DataFrame:
         """``"parameters"``: start, value, std, relative std, bounds, at bound;
@@ -675,13 +781,13 @@ def _modal_table(start: list[dict], final: list[dict]) -> pd.DataFrame:
         el_pos = {int(j): k for k, j in enumerate(e["elastic"])}
         for j, ft in enumerate(t.frequencies_hz):
             row = {"target": t.label, "mode": j + 1, "target_hz": ft,
-                   "std_hz": float(t.std_hz[j]) if ft > 0 else np.nan}
+                   "std_hz": float(t.total_std_hz[j]) if ft > 0 else np.nan}
             if j in el_pos:
                 k = el_pos[j]
                 f0, f1 = float(s["model_hz"][k]), float(e["model_hz"][k])
                 row.update(start_hz=f0, start_difference_pct=100 * (f0 / ft - 1), model_hz=f1,
                            residual_hz=f1 - ft, difference_pct=100 * (f1 / ft - 1),
-                           normalised=(f1 - ft) / t.std_hz[j], mac=float(e["mac"][k]))
+                           normalised=(f1 - ft) / t.total_std_hz[j], mac=float(e["mac"][k]))
             else:
                 row.update(start_hz=0.0, model_hz=0.0)
             rows.append(row)
@@ -693,7 +799,8 @@ def _modal_table(start: list[dict], final: list[dict]) -> pd.DataFrame:
 # ============================================================================ update
 def update(family: ModelFamily, targets: Sequence[ModalTarget | FRFTarget],
            parameters: Sequence[Parameter | str] | None = None, *,
-           max_evaluations: int = 200, tol: float = 1e-12) -> UpdateResult:
+           max_evaluations: int = 200, tol: float = 1e-12, scale_covariance: bool = False,
+           frf_start: str = "direct") -> UpdateResult:
     """Update ``parameters`` of ``family`` to ``targets`` (module docstring for the method).
 
     Parameters
@@ -708,6 +815,29 @@ def update(family: ModelFamily, targets: Sequence[ModalTarget | FRFTarget],
         Budget of residual evaluations of the trust-region solver.
     tol : float
         ``xtol``, ``ftol`` and ``gtol`` of :func:`scipy.optimize.least_squares`.
+    scale_covariance : bool
+        Multiply the covariance by the reduced chi-square ``chi2 / (n_residuals - n_free)``
+        (Birge ratio; the classical choice when the targets' standard deviations are known
+        only up to a common factor). Default False: the stated standard deviations (e.g. a
+        modal fit's own standard errors) are taken as known, so ``Cov = (J^T J)^-1`` as is;
+        with few degrees of freedom the scaled errors are themselves noisy (relative
+        scatter ``sqrt(2 / dof)`` of the scale) and their coverage is that of Student's t
+        with ``dof`` degrees of freedom, below the Gaussian one. The chi-square and its
+        p-value are reported either way (:attr:`UpdateResult.chi2`): a small p-value says
+        the stated deviations, or the model form, are wrong.
+    frf_start : {"direct", "modes"}
+        How FRF targets are approached. ``"direct"``: from the given start (FRF residuals
+        have a narrow basin, a resonance must overlap its measured peak: measured, a 6-DOF
+        network converges from +-10 % (log-magnitude) and +-5 % (complex), not from
+        +-30 %). ``"modes"``: first a frequency update, the classical way in (Friswell &
+        Mottershead, *Finite Element Model Updating in Structural Dynamics*, Kluwer 1995,
+        ch. 7-8: frequencies and shapes first, response functions to refine): the modes of
+        each FRF target fitted by :func:`fbslab.modal.fit`, paired by MAC when the block
+        holds a driving point (else by order), weighted 0.1 % of f (only a start), with
+        the modal targets given and a Gaussian prior of 30 % on every parameter without a
+        prior (the combinations the frequencies leave undetermined stay near the start);
+        the FRF update then starts there (:attr:`UpdateResult.pre_update`). Measured: the
+        same network from +-30 %, both kinds, back to round-off.
 
     Returns
     -------
@@ -737,11 +867,19 @@ def update(family: ModelFamily, targets: Sequence[ModalTarget | FRFTarget],
             raise ValidationError(f"parameters: expected names or Parameter, got {p!r}")
     if len({p.name for p in params}) != len(params):
         raise ValidationError("parameters: a parameter is given twice")
+    if frf_start not in ("direct", "modes"):
+        raise ValidationError(f"frf_start: unknown {frf_start!r} (direct or modes)")
+    pre = None
+    if frf_start == "modes" and any(isinstance(t, FRFTarget) for t in targets):
+        pre = _frequency_start(family, targets, params, max_evaluations)
+        if pre is not None:
+            params = [replace(p, start=min(max(pre.values[p.name], p.lower), p.upper))
+                      for p in params]
     prob = _Problem(family, params, targets)
     th0 = np.log([p.start for p in params])
     lo = np.array([math.log(p.lower) if p.lower > 0 else -np.inf for p in params])
     hi = np.array([math.log(p.upper) if math.isfinite(p.upper) else np.inf for p in params])
-    ev0 = prob.evaluate(th0, strict=True)
+    ev0 = prob.evaluate(th0)
 
     def fun(th: np.ndarray) -> np.ndarray:
         return prob.evaluate(np.asarray(th, float))["r"]
@@ -755,7 +893,7 @@ def update(family: ModelFamily, targets: Sequence[ModalTarget | FRFTarget],
     sol = least_squares(fun, x0, jac=jac, bounds=(lo, hi), method="trf", x_scale="jac",
                         xtol=tol, ftol=tol, gtol=tol, max_nfev=max_evaluations)
     th = sol.x
-    ev = prob.evaluate(th)
+    ev = prob.evaluate(th, strict=True)  # min_mac judged where the model should match
     J = ev["J"]
     n_prior = len(prob.priors)
     Jt = J[: J.shape[0] - n_prior] if n_prior else J
@@ -783,6 +921,13 @@ def update(family: ModelFamily, targets: Sequence[ModalTarget | FRFTarget],
         inv = 1.0 / np.maximum(sf, 1e-12 * max(float(sf.max()), 1e-300)) ** 2
         cf = (wt.T * inv) @ wt
         cov[np.ix_(free, free)] = cf
+    r_end = ev["r"]
+    chi2 = float(r_end @ r_end)
+    dof = int(r_end.size - free.sum())
+    red = chi2 / dof if dof > 0 else math.nan
+    p_val = float(scipy.stats.chi2.sf(chi2, dof)) if dof > 0 else math.nan
+    if scale_covariance and dof > 0:
+        cov = cov * red
     sd = np.sqrt(np.diag(cov))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(sd, sd)
@@ -811,7 +956,49 @@ def update(family: ModelFamily, targets: Sequence[ModalTarget | FRFTarget],
                                                          "start_rms", "rms"]),
         cost_start=0.5 * float(r0 @ r0), cost=0.5 * float(r1 @ r1), n_residuals=int(r1.size),
         success=bool(sol.success), message=str(sol.message), n_evaluations=int(sol.nfev),
-        family=family)
+        family=family, chi2=chi2, dof=dof, reduced_chi2=red, chi2_p_value=p_val,
+        covariance_scaled=bool(scale_covariance and dof > 0), pre_update=pre)
+
+
+#: Relative standard deviation of the fitted frequencies in the frequency stage of
+#: ``update(frf_start="modes")`` (a start only: the FRF stage sets the values and errors).
+START_REL_STD = 1e-3
+#: Prior (std of ln p) of the frequency stage on every parameter without a prior of its own.
+START_PRIOR_STD = 0.3
+
+
+def _frequency_start(family: ModelFamily, targets: Sequence[ModalTarget | FRFTarget],
+                     params: list[Parameter], max_evaluations: int) -> UpdateResult | None:
+    """The frequency stage of ``update(frf_start="modes")`` (see :func:`update`); None when
+    no mode could be fitted (a warning says why)."""
+    from .modal import fit
+
+    modal = [t for t in targets if isinstance(t, ModalTarget)]
+    for t in targets:
+        if not isinstance(t, FRFTarget):
+            continue
+        f = t.frf.freq[t.lines]
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                mm = fit(t.frf, band=(float(f.min()), float(f.max())))
+        except FitError as exc:
+            warnings.warn(f"{t.label}: no modes fitted for the frequency start ({exc}); "
+                          "its FRFs are fitted from the given start", stacklevel=3)
+            continue
+        modal.append(ModalTarget.from_modal_model(
+            mm, t.model, std_hz=START_REL_STD * mm.frequencies_hz, min_mac=0.0,
+            name=f"{t.label} (fitted modes)"))
+    if not modal:
+        return None
+    pars = [p if p.prior_std is not None else replace(p, prior_std=START_PRIOR_STD)
+            for p in params]
+    try:
+        return update(family, modal, pars, max_evaluations=max_evaluations, tol=1e-10)
+    except ValidationError as exc:  # e.g. more fitted modes than the model has
+        warnings.warn(f"frequency start failed ({exc}); the FRFs are fitted from the given "
+                      "start", stacklevel=3)
+        return None
 
 
 def _n_rows(t: ModalTarget | FRFTarget, prob: _Problem, ev: dict) -> int:

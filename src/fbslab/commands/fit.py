@@ -203,7 +203,8 @@ def _check_outputs(inp: Path, paths: dict[str, Path | None]) -> None:
 
 def write_shapes_h5(path: Path, model, shapes, participation) -> None:
     """Shapes file (HDF5, ``format="fbslab.shapes"``): per mode the frequency (Hz), damping
-    ratio, MPC, the shape over the outputs and the participation over the inputs (unit at the
+    ratio, their standard errors (``frequency_std_hz``, ``damping_std``; NaN: not trusted), MPC,
+    the shape over the outputs and the participation over the inputs (unit at the
     largest entry), and the receptance residues (n_out, n_in, m)."""
     import h5py
 
@@ -214,12 +215,19 @@ def write_shapes_h5(path: Path, model, shapes, participation) -> None:
         h.attrs["quantity_fitted"] = model.quantity
         h["frequency_hz"] = np.asarray(model.frequencies_hz, float)
         h["damping_ratio"] = np.asarray(model.damping_ratios, float)
+        h["frequency_std_hz"] = np.asarray(model.natural_frequencies_std_hz, float)  # NaN:
+        h["damping_std"] = np.asarray(model.damping_ratios_std, float)  # not trusted
         h["mpc"] = np.asarray(model.mpc, float)
         h["shapes"] = np.asarray(shapes, complex)
         h["participation"] = np.asarray(participation, complex)
         h["residues"] = np.asarray(model.residues, complex)
         h["outputs"] = np.array(model.outputs, dtype=object).astype(str_t)
         h["inputs"] = np.array(model.inputs, dtype=object).astype(str_t)
+
+
+def _std(x: float) -> float | None:
+    """A standard error for the summary: None (JSON null) when NaN."""
+    return float(x) if np.isfinite(x) else None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -260,11 +268,11 @@ def _run(args, inp: Path, out: Path, summary_path: Path, band, shapes_path: Path
             raise type(exc)(f"{inp}: {exc}") from None
     for w in caught:
         sp.later(f"warning: {inp}: {w.message}", sys.stderr)
-    info = model.info
+    info = model.info  # a FitInfo (typed diagnostics of fbslab.modal.fit)
     shp, part = model.output_shapes()
     mpc = model.mpc
-    ev = info.get("evidence") or [None] * model.n_modes
-    mult = info.get("multiplicity")
+    ev = getattr(info, "evidence", None) or [None] * model.n_modes
+    mult = getattr(info, "multiplicity", None)
     rep = [1] * model.n_modes
     if mult is not None and sum(mult) == model.n_modes:
         rep = [m for m in mult for _ in range(m)]
@@ -276,14 +284,19 @@ def _run(args, inp: Path, out: Path, summary_path: Path, band, shapes_path: Path
                    "participation": {lab: [float(x.real), float(x.imag)]
                                      for lab, x in zip(model.inputs, part[:, r])},
                    "multiplicity": int(rep[r]),
-                   "evidence": None if ev[r] is None else float(ev[r])}
+                   "evidence": None if ev[r] is None else float(ev[r]),
+                   # standard errors (fbslab.modal.uncertainty; null: not trusted)
+                   "frequency_std_hz": _std(model.natural_frequencies_std_hz[r]),
+                   "damping_std": _std(model.damping_ratios_std[r])}
                   for r, (f, z, fd) in enumerate(zip(model.frequencies_hz, model.damping_ratios,
                                                      model.damped_frequencies_hz))],
-        "estimator": info.get("estimator"),
-        "residual_poles": info.get("residual_pole_list", []),
-        "noise": {"estimated_relative_rms": info.get("noise_relative_rms"),
-                  "misfit_to_noise": info.get("misfit_to_noise")},
-        "unresolved": info.get("unresolved", []),
+        "estimator": info.estimator,
+        "residual_poles": info.residual_pole_list,
+        "noise": {"estimated_relative_rms": info.noise_relative_rms,
+                  "misfit_to_noise": info.misfit_to_noise},
+        "unresolved": info.unresolved,
+        # automatic order: the retry at a higher order of a fit that left bands unresolved
+        "retry": info.retry,
         "input": str(inp),
         "output": str(out),
         "quantity": frf.quantity,
@@ -293,19 +306,19 @@ def _run(args, inp: Path, out: Path, summary_path: Path, band, shapes_path: Path
         "n_modes_requested": args.modes,
         "outputs": list(frf.outputs),
         "inputs": list(frf.inputs),
-        "orders": {"max": info["max_order"], "min_populated": info["min_orders"]},
+        "orders": {"max": info.max_order, "min_populated": info.min_orders},
         "residual_terms": {
-            "lower": info["lower_residual"],
+            "lower": info.lower_residual,
             "lower_note": None if lower else "disabled: IN.h5 has a 0 Hz line",
-            "upper_order": info["upper_order"],
+            "upper_order": info.upper_order,
         },
-        "misfit": {"relative_rms": info["relative_rms_misfit"],
-                   "relative_rms_worst_frf": info["relative_rms_misfit_max"]},
-        "rejected": info["rejected"],
-        "n_discarded_poles": info["n_discarded_poles"],
-        "lscf_poles": info["lscf_poles"],
-        "refinement": info.get("refinement"),
-        "lsfd_condition": info["lsfd_condition"],
+        "misfit": {"relative_rms": info.relative_rms_misfit,
+                   "relative_rms_worst_frf": info.relative_rms_misfit_max},
+        "rejected": info.rejected,
+        "n_discarded_poles": info.n_discarded_poles,
+        "lscf_poles": info.lscf_poles,
+        "refinement": info.refinement,
+        "lsfd_condition": info.lsfd_condition,
         "warnings": [str(w.message) for w in caught],
         "regenerated": "all lines of IN.h5; outside the band the model extrapolates",
     }
@@ -337,5 +350,5 @@ def _run(args, inp: Path, out: Path, summary_path: Path, band, shapes_path: Path
     sp.next()
     sp.later(f"{out}: {model.n_modes} mode(s) in {model.band[0]:g}-{model.band[1]:g} Hz "
              f"({', '.join(f'{f:.5g}' for f in model.frequencies_hz)} Hz), relative RMS misfit "
-             f"{info['relative_rms_misfit']:.3g}; summary {summary_path}")
+             f"{info.relative_rms_misfit:.3g}; summary {summary_path}")
     return 0

@@ -76,7 +76,9 @@ Package layout (by job; the names above are imported from here)
 -----------------------------------------------------------------
 ``_types`` (JointMatrix, CouplingInfo), ``_operators`` (signed Boolean operators by index
 arithmetic), ``_solver`` (the batched interface solver with its conditioning screen, and the
-assembly of the output in chunks), ``_parsing`` (arguments, labels, interface rows, joint
+assembly of the output in chunks; its kernels :func:`couple_interface`, :func:`line_cond`,
+:func:`singular_limit`, :func:`inv_lines`, :func:`pinv_lines` and :func:`solve_lines` are the
+interface solves of :mod:`fbslab.joint` too), ``_parsing`` (arguments, labels, interface rows, joint
 receptances), ``_lmfbs`` (:func:`couple`, :func:`couple_to_file`), ``_decoupling``
 (:func:`decouple`), ``_receptance`` (:func:`receptance_coupling`).
 """
@@ -86,7 +88,15 @@ from __future__ import annotations
 from ._decoupling import decouple
 from ._lmfbs import STREAM_CHUNK_BYTES, couple, couple_to_file
 from ._receptance import receptance_coupling
-from ._solver import _Solution  # noqa: F401  (tests patch it)
+from ._solver import (
+    _Solution,  # noqa: F401  (tests patch it)
+    couple_interface,
+    inv_lines,
+    line_cond,
+    pinv_lines,
+    singular_limit,
+    solve_lines,
+)
 from ._types import COND_THRESHOLD, CouplingInfo, Interface, JointMatrix
 
 __all__ = [
@@ -99,10 +109,18 @@ __all__ = [
     "COND_THRESHOLD",
     "STREAM_CHUNK_BYTES",
     "Interface",
+    # batched kernels of the interface solves, shared with fbslab.joint
+    "couple_interface",
+    "line_cond",
+    "singular_limit",
+    "inv_lines",
+    "pinv_lines",
+    "solve_lines",
 ]
 
 # The package is split by job (types, operators, solver, parsing, the three algorithms); the
 # public objects are documented and pickled as fbslab.coupling.<name>.
-for _obj in (couple, couple_to_file, decouple, receptance_coupling, JointMatrix, CouplingInfo):
+for _obj in (couple, couple_to_file, decouple, receptance_coupling, JointMatrix, CouplingInfo,
+             couple_interface, line_cond, singular_limit, inv_lines, pinv_lines, solve_lines):
     _obj.__module__ = __name__
 del _obj

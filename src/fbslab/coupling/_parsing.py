@@ -14,7 +14,7 @@ from ..errors import LabelError, SingularInterfaceError, ValidationError
 from ..frf import FRF, check_same_lines
 from ..models.assembly import Joint
 from ._operators import Ref, _Sub
-from ._solver import _cond_from_sv, _line
+from ._solver import _cond_from_sv, _line, singular_limit
 from ._types import Interface, JointMatrix
 
 
@@ -159,7 +159,7 @@ def _joint_receptance(block: Any, omega: np.ndarray, freq: np.ndarray, power: in
     Z = block.impedance(omega)
     s = np.linalg.svd(Z, compute_uv=False)
     cond = _cond_from_sv(s)
-    bad = ~(cond < 1.0 / (Z.shape[1] * np.finfo(float).eps))
+    bad = ~(cond < singular_limit(Z.shape[1]))
     if np.any(bad):
         k = int(np.flatnonzero(bad)[0])
         raise SingularInterfaceError(

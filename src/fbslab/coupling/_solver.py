@@ -35,6 +35,115 @@ def _line(freq: np.ndarray, k: int) -> str:
 _cond_from_sv = cond_from_sv  # s_max / s_min per line (fbslab._util)
 
 
+# ====================================================================== shared batched kernels
+# The interface solves of fbslab.joint (its direct estimators and the forward model) use these
+# kernels, so that LM-FBS, condition numbers and the singular-line policy are written once.
+# Every kernel works on a stack of matrices (..., m, n): all lines (and groups) at once.
+def singular_limit(n: int) -> float:
+    """Condition number ``1 / (n eps)`` at and above which a matrix of order ``n`` counts as
+    numerically singular (its smallest singular value is below the round-off ``n eps s_max`` of
+    a backward-stable factorisation; Higham 2002, *Accuracy and Stability of Numerical
+    Algorithms*, sec. 1.6 and Thm 9.4)."""
+    return 1.0 / (max(int(n), 1) * np.finfo(float).eps)
+
+
+def line_cond(A: np.ndarray) -> np.ndarray:
+    """Exact 2-norm condition number ``s_max / s_min`` of each matrix of a stack.
+
+    Parameters
+    ----------
+    A : ndarray, shape (..., m, n)
+        Finite matrices (a stack of lines).
+
+    Returns
+    -------
+    ndarray, shape (...)
+        ``inf`` where ``s_min = 0`` or the ratio is not finite; 1 for empty matrices.
+    """
+    c = cond_from_sv(np.linalg.svd(A, compute_uv=False))
+    return np.where(np.isfinite(c), c, np.inf)
+
+
+def inv_lines(A: np.ndarray, good: np.ndarray | None = None) -> np.ndarray:
+    """Batched inverse of a stack of square matrices ``A`` (..., n, n).
+
+    ``good`` (...) bool: only those lines are inverted, the others are NaN (a numerically
+    singular line carries no estimate). Without ``good`` every line is inverted by one batched
+    LU (``numpy.linalg.inv``), and if LAPACK meets an exact zero pivot the whole stack falls
+    back to the pseudo-inverse (``numpy.linalg.pinv``, the minimum-norm solution on the
+    singular lines, the inverse to round-off on the others).
+    """
+    if good is None:
+        try:
+            return np.linalg.inv(A)
+        except np.linalg.LinAlgError:
+            return np.linalg.pinv(A)
+    out = np.full(A.shape, np.nan, complex)
+    if np.any(good):
+        out[good] = np.linalg.inv(A[good])
+    return out
+
+
+def pinv_lines(A: np.ndarray, good: np.ndarray | None = None) -> np.ndarray:
+    """Batched pseudo-inverse (least-squares solution operator) of a stack of tall or square
+    matrices ``A`` (..., m, n), shape (..., n, m); NaN on the lines that are not ``good``."""
+    if good is None:
+        return np.linalg.pinv(A)
+    out = np.full((*A.shape[:-2], A.shape[-1], A.shape[-2]), np.nan, complex)
+    if np.any(good):
+        out[good] = np.linalg.pinv(A[good])
+    return out
+
+
+def solve_lines(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``A^-1 B`` on every line: one batched LU solve (``numpy.linalg.solve``, ``A`` (..., n, n),
+    ``B`` (..., n, k)); on an exact zero pivot the whole stack falls back to the pseudo-inverse
+    ``A^+ B`` (the minimum-norm least-squares solution on the singular lines)."""
+    try:
+        return np.linalg.solve(A, B)
+    except np.linalg.LinAlgError:
+        return np.linalg.pinv(A) @ B
+
+
+def couple_interface(Y: np.ndarray, Z: np.ndarray, *, inverse: bool = False
+                     ) -> np.ndarray | tuple[np.ndarray, ...]:
+    """LM-FBS restricted to the interface DOFs of a joint, in impedance form.
+
+    ``Y_C = Y - Y B^T D B Y`` with ``D = (I + Z B Y B^T)^-1 Z`` (eq. 1 of this module with
+    ``Y_J = Z^-1``; de Klerk, Rixen & Voormeeren 2008, AIAA J. 46(5), eq. 27, written with
+    ``(Y_S + Z^-1)^-1 = (I + Z Y_S)^-1 Z`` so that a stiff joint, ``Z -> inf``, stays exact, and
+    a rigid direction needs no inverse of ``Z``). ``B = [I, -I]``: pair ``k`` joins DOF ``k``
+    of ``I = (a_1..a_n, b_1..b_n)`` to DOF ``n + k``.
+
+    Parameters
+    ----------
+    Y : ndarray, shape (..., 2 n, 2 n)
+        Uncoupled (block-diagonal) receptance on ``I``, every line (and group) at once.
+    Z : ndarray, shape (..., n, n)
+        Joint impedance (N/m, ...).
+    inverse : bool
+        Also return the intermediate terms that a Jacobian needs (below); ``(I + Z Y_S)^-1``
+        is then formed explicitly (one batched inverse, :func:`inv_lines`) instead of solved
+        for ``Z`` (:func:`solve_lines`).
+
+    Returns
+    -------
+    ndarray, shape (..., 2 n, 2 n)
+        ``Y_C``; with ``inverse``: ``(Y_C, G, Y_S, L, D)``, ``G = Y B^T`` (..., 2n, n),
+        ``Y_S = B Y B^T`` (..., n, n), ``L = (I + Z Y_S)^-1`` and ``D = L Z``.
+    """
+    n = Z.shape[-1]
+    G = Y[..., :, :n] - Y[..., :, n:]           # Y B^T
+    YS = G[..., :n, :] - G[..., n:, :]          # B Y B^T
+    Gt = np.swapaxes(G, -1, -2)
+    if not inverse:
+        D = solve_lines(np.eye(n) + Z @ YS, Z)
+        return Y - G @ D @ Gt
+    L = inv_lines(np.eye(n) + Z @ YS)
+    D = L @ Z
+    return Y - G @ D @ Gt, G, YS, L, D
+
+
 def _caller_level() -> int:
     """``stacklevel`` that points a warning at the first frame outside ``fbslab.coupling``
     (the user's call of couple/decouple/couple_to_file), however deep the engine is."""
@@ -48,7 +157,7 @@ def _caller_level() -> int:
 def _check_lines(cond: np.ndarray, lines: np.ndarray, freq: np.ndarray, n: int,
                  threshold: float, what: str, hint: str) -> None:
     """Raise on numerically singular lines, warn on ill-conditioned ones."""
-    singular_at = 1.0 / (max(n, 1) * np.finfo(float).eps)
+    singular_at = singular_limit(n)
     sing = ~(cond < singular_at)  # also catches NaN
     if np.any(sing):
         first = int(lines[np.flatnonzero(sing)[0]])
@@ -113,7 +222,7 @@ def _parse_regularization(reg: Mapping[str, Any] | None) -> dict | None:
 
 def _singular_from_svd(A: np.ndarray, freq: np.ndarray, threshold: float, what: str) -> None:
     """LAPACK met an exact zero pivot: locate and report the singular line(s)."""
-    cond = _cond_from_sv(np.linalg.svd(A, compute_uv=False))
+    cond = line_cond(A)
     _check_lines(cond, np.arange(A.shape[0]), freq, A.shape[1], threshold, what,
                  _SINGULAR_HINT)
     k = int(np.argmax(cond))  # zero pivot although the SVD criterion passed
@@ -137,7 +246,7 @@ def _solve_square(A: np.ndarray, R: np.ndarray, freq: np.ndarray, threshold: flo
     condition number from a batched SVD, which decides on the warning or the error.
     """
     n_f, n, _ = A.shape
-    exact = _cond_from_sv(np.linalg.svd(A, compute_uv=False)) if want_cond else None
+    exact = line_cond(A) if want_cond else None
     if exact is not None:
         _check_lines(exact, np.arange(n_f), freq, n, threshold, what, _SINGULAR_HINT)
     if n == 1:
@@ -161,7 +270,7 @@ def _solve_square(A: np.ndarray, R: np.ndarray, freq: np.ndarray, threshold: flo
             est = np.where(np.isfinite(est), est, np.inf)
             suspects = np.flatnonzero(est > threshold / n)
             if suspects.size:
-                cond_s = _cond_from_sv(np.linalg.svd(A[suspects], compute_uv=False))
+                cond_s = line_cond(A[suspects])
                 _check_lines(cond_s, suspects, freq, n, threshold, what, _SINGULAR_HINT)
         return np.matmul(Ainv, R), exact, None, None
     if exact is not None:
@@ -182,7 +291,7 @@ def _solve_square(A: np.ndarray, R: np.ndarray, freq: np.ndarray, threshold: flo
         est = _screen(A, W, Z)
     suspects = np.flatnonzero(est > _PROBE_SAFETY * threshold)
     if suspects.size:
-        cond_s = _cond_from_sv(np.linalg.svd(A[suspects], compute_uv=False))
+        cond_s = line_cond(A[suspects])
         _check_lines(cond_s, suspects, freq, n, threshold, what, _SINGULAR_HINT)
     return X, None, None, None
 

@@ -16,18 +16,26 @@ Modules, one job each:
 * :mod:`.diagnostics` -- per-pair identifiability (profile likelihood, rigid and released
   limits), model adequacy (chi-square, score test of an inertance): typed verdicts;
 * :mod:`.estimate` -- :func:`identify_joint` and :class:`JointEstimate`.
+
+The interface solves (the coupled interface receptance, condition numbers, batched inverses
+with the singular-line policy) are the kernels of :mod:`fbslab.coupling`. The diagnostics of
+the fits are dataclasses with ``to_dict()`` (:class:`JointInfo`, :class:`ForwardInfo`,
+:class:`Bootstrap`, :class:`DirectFitInfo`, ``diagnostics.Profile``); reading them by key, as
+the dicts they replace, still works for one release with a :class:`DeprecationWarning`.
 """
 
-from .diagnostics import Adequacy, PairVerdict
-from .estimate import ALL_METHODS, JointEstimate, identify_joint, information_band
-from .fit import MODELS, DirectFit, ParamSpec, fit_direct
-from .forward import ForwardResult, couple_interface, forward_fit
+from .diagnostics import Adequacy, PairVerdict, geometric_verdicts
+from .estimate import ALL_METHODS, JointEstimate, JointInfo, identify_joint, information_band
+from .fit import MODELS, DirectFit, DirectFitInfo, ParamSpec, fit_direct
+from .forward import Bootstrap, ForwardInfo, ForwardResult, StartScan, couple_interface, forward_fit
 from .methods import METHODS, DirectEstimate, direct
 from .problem import JointData, noise_variance, prepare
 
 __all__ = [
+    "geometric_verdicts",
     "identify_joint",
     "JointEstimate",
+    "JointInfo",
     "ALL_METHODS",
     "METHODS",
     "MODELS",
@@ -35,8 +43,12 @@ __all__ = [
     "DirectEstimate",
     "fit_direct",
     "DirectFit",
+    "DirectFitInfo",
     "forward_fit",
     "ForwardResult",
+    "ForwardInfo",
+    "StartScan",
+    "Bootstrap",
     "couple_interface",
     "ParamSpec",
     "prepare",

@@ -36,7 +36,7 @@ first-order analysis of the inverse no longer holds, and speeds up the forward f
 from __future__ import annotations
 
 import warnings
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -45,6 +45,7 @@ import numpy as np
 from .._json import jsonable as _jsonable
 from ..errors import FitError, IllConditionedWarning, ValidationError
 from ..frf import FRF
+from ._records import Record
 from .diagnostics import (
     INERTANCE_ALPHA,
     Adequacy,
@@ -56,14 +57,79 @@ from .diagnostics import (
     verdicts,
 )
 from .fit import HUBER_T, MODELS, ParamSpec, fit_direct, quantities
-from .forward import forward_fit
+from .forward import Bootstrap, ForwardInfo, forward_fit
 from .methods import METHODS, DirectEstimate, direct
 from .problem import JointData, prepare
 
-__all__ = ["identify_joint", "JointEstimate", "information_band", "ALL_METHODS"]
+__all__ = ["identify_joint", "JointEstimate", "JointInfo", "information_band", "ALL_METHODS"]
 
 ALL_METHODS = METHODS + ("forward",)
 ERRORS = ("profile", "bootstrap")
+
+
+@dataclass
+class JointInfo(Record):
+    """Details of an identification (:attr:`JointEstimate.info`); None: not applicable to the
+    method (the forward-fit fields of a direct method).
+
+    Attributes
+    ----------
+    noise : dict
+        Noise variances used and their source (:func:`fbslab.joint.problem.noise_variance`).
+    band_source : str
+        ``"given"``, ``"information (99 %)"`` or why all lines were used.
+    direct : dict
+        Details of the direct estimate (:attr:`DirectEstimate.info`: DOFs used, ``kappa``, ...).
+    direct_residual_variance : list
+        ``s_w^2`` of each entry of the direct fit, (n, n).
+    direct_unreliable : str or None
+        The pairs no line determines (direct fit).
+    errors : str
+        Which standard errors ``std`` holds.
+    residual_variance : float
+        Forward: ``s^2`` per complex degree of freedom; direct: mean of the direct fit's.
+    warnings : list of str
+        The warnings raised (also re-raised).
+    rank : list of dict or None
+        Extended method: the rank report of each side.
+    refit_from_profile : bool
+        The forward fit was restarted from a constrained fit of the profile that beat it.
+    converged, iterations, eiv, forward, subsystem_snr, bootstrap
+        Forward method: convergence, outer iterations, errors in variables, the
+        :class:`~fbslab.joint.forward.ForwardInfo`, the subsystem signal-to-noise ratio, the
+        :class:`~fbslab.joint.forward.Bootstrap` (or None).
+    cov_u, parameters, u, Y_fit, first_order_std, profile_deviance
+        Forward method: covariance of the log-parameters ``u``, their labels and values, the
+        fitted subsystem receptances on the interface, the first-order standard errors, the
+        profile statistics (n_pairs, 4).
+    """
+
+    noise: dict[str, Any] = field(default_factory=dict)
+    band_source: str = ""
+    direct: dict[str, Any] = field(default_factory=dict)
+    direct_residual_variance: list[Any] = field(default_factory=list)
+    direct_unreliable: str | None = None
+    errors: str = ""
+    residual_variance: float = float("nan")
+    warnings: list[str] = field(default_factory=list)
+    rank: list[dict[str, Any]] | None = None
+    refit_from_profile: bool = False
+    converged: bool | None = None
+    iterations: int | None = None
+    eiv: bool | None = None
+    forward: ForwardInfo | None = None
+    cov_u: list[list[float]] | None = None
+    parameters: list[str] | None = None
+    u: list[float] | None = None
+    Y_fit: np.ndarray | None = None
+    subsystem_snr: float | None = None
+    first_order_std: dict[str, np.ndarray] | None = None
+    profile_deviance: list[list[float]] | None = None
+    bootstrap: Bootstrap | None = None
+
+    def __contains__(self, key: object) -> bool:
+        """As the former dict: a field that does not apply (None) is absent."""
+        return key in self._names() and getattr(self, str(key)) is not None
 
 
 @dataclass
@@ -81,7 +147,7 @@ class JointEstimate:
     values, std : dict of str to ndarray
         ``"k"`` (N/m or N m/rad), ``"c"`` (N s/m or N m s/rad), ``"m"`` (kg or kg m^2) or
         ``"eta"`` (-): shape (n,) per pair, or (n, n). Forward method: ``std["k"]`` from the
-        profile likelihood, the others first order (``info["first_order_std"]``).
+        profile likelihood, the others first order (``info.first_order_std``).
     freq : ndarray, shape (n_freq,)
         Lines of the band used, Hz.
     Z, Z_var : ndarray, shape (n_freq, n, n)
@@ -94,8 +160,9 @@ class JointEstimate:
         Band in Hz.
     direct_values, direct_std : dict
         The direct fit (the start of the forward fit).
-    info : dict
-        Everything else (noise sources, residual variance, convergence, warnings, bootstrap).
+    info : JointInfo
+        Everything else (noise sources, residual variance, convergence, warnings, bootstrap);
+        a dict given here (the former type) is converted to a :class:`JointInfo`.
     verdicts : list of PairVerdict
         Per pair: identifiable, reason, profile and limit statistics, inertance test.
     adequacy : Adequacy or None
@@ -117,9 +184,13 @@ class JointEstimate:
     direct_method: str
     direct_values: dict[str, np.ndarray]
     direct_std: dict[str, np.ndarray]
-    info: dict[str, Any] = field(default_factory=dict)
+    info: JointInfo | None = None
     verdicts: list[PairVerdict] = field(default_factory=list)
     adequacy: Adequacy | None = None
+
+    def __post_init__(self) -> None:
+        if self.info is None or isinstance(self.info, Mapping):
+            self.info = JointInfo(**dict(self.info or {}))
 
     @property
     def identifiable(self) -> np.ndarray:
@@ -222,24 +293,25 @@ class JointEstimate:
             out["adequacy"] = self.adequacy.to_dict()
         good = np.isfinite(self.cond)
         out["condition"] = {
-            "measure": self.info.get("direct", {}).get("kappa"),
+            "measure": self.info.direct.get("kappa"),
             "max": float(np.max(self.cond[good])) if np.any(good) else None,
             "median": float(np.median(self.cond[good])) if np.any(good) else None,
             "worst_line_hz": float(self.freq[good][np.argmax(self.cond[good])])
             if np.any(good) else None,
         }
+        info = self.info
         for key in ("noise", "errors", "residual_variance", "direct_residual_variance",
                     "converged", "iterations", "band_source", "subsystem_snr", "warnings", "eiv",
                     "rank"):
-            if key in self.info:
-                out[key] = _jsonable(self.info[key])
-        if "bootstrap" in self.info and self.info["bootstrap"] is not None:
-            bs = self.info["bootstrap"]
+            if getattr(info, key) is not None:
+                out[key] = _jsonable(getattr(info, key))
+        if info.bootstrap is not None:
+            bs = info.bootstrap
             out["bootstrap"] = {
-                "n": bs["n"], "failed": bs["failed"],
-                "pairs": [{"a": a, "b": b, **{f"{q}_std": float(diag(bs["std"][q])[k])
+                "n": bs.n, "failed": bs.failed,
+                "pairs": [{"a": a, "b": b, **{f"{q}_std": float(diag(bs.std[q])[k])
                                               for q in names},
-                           **{f"{q}_bias": float(diag(bs["bias"][q])[k]) for q in names}}
+                           **{f"{q}_bias": float(diag(bs.bias[q])[k]) for q in names}}
                           for k, (a, b) in enumerate(self.pairs)],
             }
         return _jsonable(out)
@@ -266,7 +338,7 @@ def information_band(omega: np.ndarray, de: DirectEstimate, values: dict[str, np
     else:
         c = np.diag(values["c"]) if full else values["c"]
         damp = np.abs(c)[None, :] * omega[:, None]
-    v = de.var[:, np.arange(n), np.arange(n)]
+    v = de.Z_var[:, np.arange(n), np.arange(n)]
     ok = np.isfinite(v) & (v > 0)
     with np.errstate(divide="ignore", invalid="ignore"):
         Ik = np.where(ok, 2 * np.abs(k)[None, :] ** 2 / v, 0.0).sum(axis=1)
@@ -292,7 +364,7 @@ def information_band(omega: np.ndarray, de: DirectEstimate, values: dict[str, np
 
 
 def _slice(de: DirectEstimate, mask: np.ndarray) -> DirectEstimate:
-    return DirectEstimate(de.freq[mask], de.Z[mask], de.var[mask], de.cond[mask], de.method,
+    return DirectEstimate(de.freq[mask], de.Z[mask], de.Z_var[mask], de.cond[mask], de.method,
                           dict(de.info))
 
 
@@ -407,8 +479,8 @@ def _identify(
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 de_all = direct(data, dmethod, **kw)
-                pre = fit_direct(data.omega, de_all.Z, de_all.var, model, full, huber)
-            if pre.info["unreliable"] or _needs_scan(spec, pre):
+                pre = fit_direct(data.omega, de_all.Z, de_all.Z_var, model, full, huber)
+            if pre.info.unreliable or _needs_scan(spec, pre):
                 band_source = "all lines (the direct estimate is unreliable)"
             else:
                 mask = information_band(data.omega, de_all, pre.values, model, full, spec.size)
@@ -418,17 +490,17 @@ def _identify(
         de = direct(data, dmethod, **kw)
         if de.freq.size < 2 * spec.size + 1:
             raise FitError(f"{de.freq.size} line(s) in the band for {spec.size} parameter(s)")
-        dfit = fit_direct(data.omega, de.Z, de.var, model, full, huber)
+        dfit = fit_direct(data.omega, de.Z, de.Z_var, model, full, huber)
         names_u = ", ".join(f"{data.pairs[i][0]}={data.pairs[i][1]}" if i == j else
                             f"({data.pairs[i][0]}={data.pairs[i][1]}, "
                             f"{data.pairs[j][0]}={data.pairs[j][1]})"
-                            for i, j in dfit.info["unreliable"])
-        if dfit.info["unreliable"] and method != "forward":
+                            for i, j in dfit.info.unreliable)
+        if dfit.info.unreliable and method != "forward":
             # (for the forward method the direct fit is only its start, and the forward
             # verdicts below name the pairs whose stiffness the data do not support)
             warnings.warn(
                 f"{dmethod}: no line determines Z_J of {names_u} to better than "
-                f"{100 * dfit.info['max_rel_sd']:.0f} %: the joint is not identifiable line by "
+                f"{100 * dfit.info.max_rel_sd:.0f} %: the joint is not identifiable line by "
                 "line from these data (a joint much stiffer than the interface, or FRFs "
                 "dominated by noise); its direct standard errors are set to inf",
                 IllConditionedWarning, stacklevel=3)
@@ -445,27 +517,30 @@ def _identify(
             fr = forward_fit(data, spec, u0, eiv=eiv, bootstrap=bootstrap, seed=seed,
                              starts=starts)
             prof = profile_stiffness(data, spec, fr, eiv)
-            if prof["better"] is not None:
+            if prof.better is not None:
                 # a constrained fit beat the optimum: it was a local one; refit from there
-                fr = forward_fit(data, spec, prof["better"], eiv=eiv, bootstrap=bootstrap,
+                fr = forward_fit(data, spec, prof.better, eiv=eiv, bootstrap=bootstrap,
                                  seed=seed)
                 prof = profile_stiffness(data, spec, fr, eiv)
                 info["refit_from_profile"] = True
-            score = inertance_score_test(data, spec, fr, eiv)
+            score = inertance_score_test(data, spec, fr, eiv, steps=True)
             src = noise_source(data.noise)
             verd = verdicts(data, spec, fr, prof, score, requested, noise_free=src == "none")
             values = fr.values
             std = {q: np.array(v, float, copy=True) for q, v in fr.std.items()}
-            for v, i in zip(verd, prof["pairs"]):
+            for v, i in zip(verd, prof.pairs):
                 idx = (i, i) if full else (i,)
                 std["k"][idx] = v.k_rel_std * values["k"][idx]
             p_chi, adequate = chi_square(fr, src)
             adequacy = Adequacy(
-                residual_variance=fr.residual_variance, dof=float(fr.info["dof"]),
+                residual_variance=fr.residual_variance, dof=float(fr.info.dof),
                 chi2_p=p_chi, noise_source=src, adequate=adequate,
                 inertance_score=None if score is None else float(score[0]),
                 inertance_p=None if score is None else float(score[1]),
                 model_requested=requested, model_used=model,
+                extra={} if score is None else {
+                    "inertance_estimate": np.asarray(score[6]).tolist(),
+                    "inertance_cov": np.asarray(score[7]).tolist()},
                 note="" if src not in ("estimated", "none") else
                 ("noise-free data: no chi-square test" if src == "none" else
                  "noise estimated from the data: the chi-square test is indicative only"))
@@ -483,13 +558,13 @@ def _identify(
                          "iterations": fr.iterations, "eiv": eiv, "forward": fr.info,
                          "cov_u": fr.cov_u.tolist(), "parameters": spec.labels(data.pairs),
                          "u": fr.u.tolist(), "Y_fit": fr.Y_fit,
-                         "subsystem_snr": fr.info["subsystem_snr"],
+                         "subsystem_snr": fr.info.subsystem_snr,
                          "first_order_std": fr.std,
-                         "profile_deviance": prof["D"].tolist()})
+                         "profile_deviance": prof.D.tolist()})
             info["bootstrap"] = fr.bootstrap
             info["errors"] = errors
             if errors == "bootstrap" and fr.bootstrap is not None:
-                std = fr.bootstrap["std"]
+                std = fr.bootstrap.std
         else:
             info["errors"] = "direct fit (weighted residuals)"
             info["residual_variance"] = float(np.nanmean(dfit.residual_variance))
@@ -501,9 +576,10 @@ def _identify(
         warnings.warn(w.message, stacklevel=3)
     info["warnings"] = msgs
     freq = data.freq
+    info = JointInfo(**info)
     return JointEstimate(
         pairs=list(data.pairs), method=method, model=model, full=full, values=values, std=std,
-        freq=freq, Z=de.Z, Z_var=de.var, weights=dfit.weights, cond=de.cond,
+        freq=freq, Z=de.Z, Z_var=de.Z_var, weights=dfit.weights, cond=de.cond,
         band=(float(freq[0]), float(freq[-1])), direct_method=dmethod,
         direct_values=dfit.values, direct_std=dfit.std, info=info, verdicts=verd,
         adequacy=adequacy)
@@ -514,7 +590,7 @@ def _direct_verdicts(data: JointData, dfit, full: bool) -> list[PairVerdict]:
     ``Z_J`` (:func:`~fbslab.joint.fit.fit_direct`) and k to ``MAX_REL_STD``."""
     from .diagnostics import MAX_REL_STD
 
-    bad = {i for i, j in dfit.info["unreliable"] if i == j}
+    bad = {i for i, j in dfit.info.unreliable if i == j}
     out = []
     for i, (a, b) in enumerate(data.pairs):
         idx = (i, i) if full else (i,)

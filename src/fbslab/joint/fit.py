@@ -47,14 +47,14 @@ with a scale, so a Gauss-Newton step is well scaled and positivity holds.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass
 
 import numpy as np
 
 from ..errors import FitError, ValidationError
+from ._records import Record
 
-__all__ = ["MODELS", "ParamSpec", "DirectFit", "fit_direct", "HUBER_T"]
+__all__ = ["MODELS", "ParamSpec", "DirectFit", "DirectFitInfo", "fit_direct", "HUBER_T"]
 
 MODELS = ("kc", "kcm", "hysteretic")
 HUBER_T = 1.345
@@ -98,13 +98,43 @@ class DirectFit:
         unused entries and lines.
     residual_variance : ndarray, shape (n, n)
         ``s_w^2`` of each fitted entry (1 when the noise variances are right).
+    info : DirectFitInfo
+        Settings and the per-entry reliability report.
     """
 
     values: dict[str, np.ndarray]
     std: dict[str, np.ndarray]
     weights: np.ndarray
     residual_variance: np.ndarray
-    info: dict[str, Any] = field(default_factory=dict)
+    info: DirectFitInfo | None = None
+
+
+@dataclass
+class DirectFitInfo(Record):
+    """Details of a direct fit (:attr:`DirectFit.info`).
+
+    Attributes
+    ----------
+    huber : float
+        Huber constant of the robust weights.
+    entries : list of (i, j)
+        Fitted entries of ``Z_J``.
+    smooth_lines : int
+        Lines of the running median of the variances.
+    max_rel_sd : float
+        Relative standard error of a line's ``Z_J`` above which the line is not reliable.
+    reliable_lines : list of list of int
+        (n, n): lines that determine each entry to ``max_rel_sd``.
+    unreliable : list of (i, j)
+        Entries no line determines (their standard errors are inf).
+    """
+
+    huber: float
+    entries: list[tuple[int, int]]
+    smooth_lines: int
+    max_rel_sd: float
+    reliable_lines: list[list[int]]
+    unreliable: list[tuple[int, int]]
 
 
 def _irls(X: np.ndarray, y: np.ndarray, w: np.ndarray, t: float, iters: int = 50
@@ -288,11 +318,10 @@ def fit_direct(
                     std[q][j, i] = np.inf
     unreliable = [(i, j) for i, j in entries
                   if reliable[i, j] < max(MIN_LINES, MIN_FRACTION * int(np.isfinite(Zs[:, i, j]).sum()))]
-    return DirectFit(values, std, weights, s2, {"huber": huber, "entries": entries,
-                                               "smooth_lines": int(smooth),
-                                               "max_rel_sd": float(max_rel_sd),
-                                               "reliable_lines": reliable.tolist(),
-                                               "unreliable": unreliable})
+    return DirectFit(values, std, weights, s2,
+                     DirectFitInfo(huber=huber, entries=entries, smooth_lines=int(smooth),
+                                   max_rel_sd=float(max_rel_sd),
+                                   reliable_lines=reliable.tolist(), unreliable=unreliable))
 
 
 # ====================================================================== parametrisation

@@ -30,13 +30,15 @@ Fuller, *Measurement Error Models*, 1987, ch. 3)::
 variable projection (Golub & Pereyra 1973, SIAM J. Numer. Anal. 10; Kaufman 1975, BIT 15):
 for each trial ``theta`` the per-line nuisance problems (a few complex unknowns each) are solved
 by a batched Levenberg-Marquardt over all lines at once; the outer Levenberg-Marquardt in
-``theta`` (logarithms of k, c, ...) uses the projected Gauss-Newton matrix
+``theta`` (logarithms of k, c, ...; the shared driver :func:`fbslab._lm.minimize`, batched over
+data sets) uses the projected Gauss-Newton matrix
 
     S = Re sum_lines J_t^H (I - J_x (J_x^H J_x)^-1 J_x^H) J_t,                             (3)
 
 with ``J_x``, ``J_t`` the Jacobians of the whitened residuals in ``Y~`` and ``theta``
 (holomorphic: ``dY_C = T dY T^T`` with ``T = I - Y B^T D B``; ``dY_C/dtheta = -Y B^T (I + Z Y_S)^-1
-dZ (I + Y_S Z)^-1 B Y``).
+dZ (I + Y_S Z)^-1 B Y``). The coupled model (1) and its batched solves are the interface
+kernels of :mod:`fbslab.coupling` (:func:`~fbslab.coupling.couple_interface`).
 
 Standard errors
 ---------------
@@ -57,17 +59,21 @@ symmetrised subsystem FRFs, weights ``1 / v_C``, Jacobian standard errors).
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from .. import _lm
+from .._util import chunk_lines
+from ..coupling import couple_interface, inv_lines, solve_lines
 from ..errors import FitError, IllConditionedWarning
-from ..models.lumped import chunk_lines
+from ._records import Record
 from .fit import ParamSpec
 from .problem import JointData
 
-__all__ = ["ForwardResult", "forward_fit", "couple_interface", "profile_fits"]
+__all__ = ["ForwardResult", "ForwardInfo", "StartScan", "Bootstrap", "forward_fit",
+           "couple_interface", "profile_fits"]
 
 #: Largest step of a log-parameter per outer iteration (a factor e^2 ~ 7.4).
 MAX_LOG_STEP = 2.0
@@ -89,25 +95,80 @@ RESTART_DECREASE = 0.05
 GROUP_BYTES = 96 * 2**20
 
 
-def couple_interface(Y: np.ndarray, Z: np.ndarray) -> np.ndarray:
-    """Coupled interface receptance (1): ``Y - Y B^T (I + Z B Y B^T)^-1 Z B Y``.
+# couple_interface, the coupled interface receptance (1) ``Y - Y B^T (I + Z B Y B^T)^-1 Z B Y``,
+# is the interface kernel of fbslab.coupling (imported above, re-exported here): the forward
+# model below evaluates (1) through it, with the batched solves of the same module.
 
-    Parameters
+
+@dataclass
+class StartScan(Record):
+    """The multi-start of :func:`forward_fit`: ``candidates`` starting points ranked by their
+    cost with the nuisance solved (``costs``, None where not finite); ``best`` the one used."""
+
+    candidates: int
+    best: int
+    costs: list[float | None]
+
+
+@dataclass
+class ForwardInfo(Record):
+    """Details of a forward fit (:attr:`ForwardResult.info`).
+
+    Attributes
     ----------
-    Y : ndarray, shape (n_freq, 2 n, 2 n)
-        Uncoupled (block-diagonal) receptance on ``I = (a_1..a_n, b_1..b_n)``.
-    Z : ndarray, shape (n_freq, n, n)
-        Joint impedance.
-
-    Returns
-    -------
-    ndarray, shape (n_freq, 2 n, 2 n)
+    eiv : bool
+        Errors in the subsystem FRFs too (False: classical model updating).
+    cost : float
+        Minimised cost (2) (whitened, in noise variances).
+    dof : float
+        Complex degrees of freedom of the residual (residuals minus unknowns).
+    n_lines, coupled_entries, subsystem_entries : int
+        Lines, coupled entries per line (``(2n)^2``), measured subsystem entries per line.
+    subsystem_snr : float
+        Information-weighted median subsystem signal-to-noise ratio (:data:`SNR_WARN`).
+    start_scan : StartScan or None
+        The multi-start, when one was made.
+    restarts : int
+        Restarts of the Levenberg-Marquardt (:data:`MAX_RESTARTS`).
     """
-    n = Z.shape[-1]
-    GO = Y[..., :, :n] - Y[..., :, n:]          # Y B^T
-    YS = GO[..., :n, :] - GO[..., n:, :]         # B Y B^T
-    D = np.linalg.solve(np.eye(n) + Z @ YS, Z)
-    return Y - GO @ D @ np.swapaxes(GO, -1, -2)
+
+    eiv: bool
+    cost: float
+    dof: float
+    n_lines: int
+    coupled_entries: int
+    subsystem_entries: int
+    subsystem_snr: float
+    start_scan: StartScan | None
+    restarts: int
+
+
+@dataclass
+class Bootstrap(Record):
+    """Parametric bootstrap of a forward fit (:attr:`ForwardResult.bootstrap`).
+
+    Attributes
+    ----------
+    n, failed : int
+        Replicates drawn, and those whose refit did not converge (left out).
+    std, bias : dict of str to ndarray
+        Per quantity (``"k"``, ``"c"``, ...; shape (n,) or (n, n)): spread (ddof 1) of the
+        converged replicates, and their mean minus the estimate.
+    percentile_95 : dict of str to ndarray
+        2.5 and 97.5 percentiles, shape (2, ...).
+    values : dict of str to ndarray
+        The replicates' values, shape (n_converged, ...).
+    cov_u : ndarray, shape (P, P)
+        Covariance of the fitted parameters ``u`` over the replicates.
+    """
+
+    n: int
+    failed: int
+    std: dict[str, np.ndarray]
+    bias: dict[str, np.ndarray]
+    percentile_95: dict[str, np.ndarray]
+    values: dict[str, np.ndarray]
+    cov_u: np.ndarray
 
 
 @dataclass
@@ -126,8 +187,13 @@ class ForwardResult:
         ``s^2`` per complex degree of freedom.
     Y_fit : ndarray, shape (n_freq, 2n, 2n)
         Fitted uncoupled interface receptances ``Y~`` (denoised subsystems).
-    bootstrap : dict or None
-        ``{"n": N, "std": {...}, "bias": {...}, "values": {q: (N, ...)}, "failed": k}``.
+    iterations : int
+        Outer Levenberg-Marquardt iterations (all restarts).
+    converged : bool
+    bootstrap : Bootstrap or None
+        The parametric bootstrap, when asked for.
+    info : ForwardInfo
+        Cost, degrees of freedom, sizes, subsystem SNR, multi-start, restarts.
     """
 
     u: np.ndarray
@@ -138,8 +204,8 @@ class ForwardResult:
     Y_fit: np.ndarray
     iterations: int
     converged: bool
-    bootstrap: dict[str, Any] | None = None
-    info: dict[str, Any] = field(default_factory=dict)
+    bootstrap: Bootstrap | None = None
+    info: ForwardInfo | None = None
 
 
 class _Problem:
@@ -207,14 +273,10 @@ class _Problem:
         sel = slice(None) if idx is None else idx
         yC, sC, ys, ss = self.yC[sel], self.sC[sel], self.ys[sel], self.ss[sel]
         Y = self.Y(x)
-        GO = Y[:, :, :n] - Y[:, :, n:]
-        YS = GO[:, :n, :] - GO[:, n:, :]
         eye = np.eye(n)
         with np.errstate(all="ignore"):
-            Lm = np.linalg.inv(eye + Z @ YS)
-            D = Lm @ Z
+            YC, GO, YS, Lm, D = couple_interface(Y, Z, inverse=True)
             GOt = np.swapaxes(GO, 1, 2)
-            YC = Y - GO @ D @ GOt
             rc = (yC - YC) * sC
             rs = (ys - x @ self.Map.T) * ss
             cost = np.sum(np.abs(rc) ** 2, axis=(1, 2)) + np.sum(np.abs(rs) ** 2, axis=1)
@@ -227,7 +289,7 @@ class _Problem:
             out["Jc"] = -(dY * sC[..., None]).reshape(-1, m * m, self.E)
         if "t" in jac:
             assert dZ is not None
-            Rm = np.linalg.inv(eye + YS @ Z)
+            Rm = inv_lines(eye + YS @ Z)
             A = GO @ Lm
             Bt = Rm @ GOt
             P = dZ.shape[0]
@@ -279,10 +341,7 @@ class _Problem:
         eyeE = np.eye(E)
         for _ in range(iters):
             Ad = A + (lam[act, None] * dmax)[:, :, None] * eyeE
-            try:
-                dx = -np.linalg.solve(Ad, g[..., None])[..., 0]
-            except np.linalg.LinAlgError:
-                dx = -(np.linalg.pinv(Ad) @ g[..., None])[..., 0]
+            dx = -solve_lines(Ad, g[..., None])[..., 0]
             pred = -2 * np.real(np.sum(np.conj(g) * dx, axis=1)) \
                 - np.real(np.einsum("li,lij,lj->l", np.conj(dx), A, dx))
             ev2 = self.evaluate(x[act] + dx, Z[act], "x", idx=base[act])
@@ -326,10 +385,7 @@ class _Problem:
             A, gx = self.grad_x(ev)
             K = np.conj(np.swapaxes(ev["Jc"], 1, 2)) @ Jt        # J_x^H J_t (L, E, P)
             rhs = np.concatenate([K, gx[..., None]], axis=2)
-            try:
-                sol = np.linalg.solve(A, rhs)
-            except np.linalg.LinAlgError:
-                sol = np.linalg.pinv(A) @ rhs
+            sol = solve_lines(A, rhs)
             KH = np.conj(np.swapaxes(K, 1, 2))
             S = S - np.real(KH @ sol[..., :-1])
             g = g - np.real((KH @ sol[..., -1:])[..., 0])
@@ -356,72 +412,114 @@ class _Problem:
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
         """Variable-projection LM for every group; returns u, x, S, cost, converged, iters.
 
-        Each trial ``u`` re-solves the nuisance (warm start); the damping follows Nielsen's
-        rule on the reduced model ``cost + 2 g^T du + du^T S du``; log-parameter steps are
-        capped at ``MAX_LOG_STEP``. ``fixed`` (G, P) bool holds parameters of each group at
-        their start (the constrained fits of a profile likelihood)."""
+        The shared bounded Levenberg-Marquardt driver :func:`fbslab._lm.minimize`, batched
+        over the groups, on the reduced cost (the nuisance re-solved for each trial ``u``,
+        warm-started; :class:`_Outer`) with the projected Gauss-Newton matrix (3): Nielsen's
+        damping rule (Madsen, Nielsen & Tingleff 2004, eq. 2.21) on the model
+        ``cost + 2 g^T du + du^T S du``; Marquardt scaling floored at 1e-10 of the largest
+        diagonal entry (a parameter the data do not determine, e.g. the damper of a near-rigid
+        joint, would otherwise get an undamped, huge step and the step cap would shrink the
+        whole step to nothing: a false convergence); log-parameter steps capped at
+        ``MAX_LOG_STEP``; a group stops when an accepted step gains less than
+        ``rtol cost + 1e-8`` noise variances per residual, or moves no log-parameter by more than
+        1e-9. ``fixed`` (G, P) bool holds parameters of each group at their start (the
+        constrained fits of a profile likelihood: ``lower == upper``)."""
         G, P = self.G, self.spec.size
         u = np.array(u0, float).reshape(G, P)
-        x = self.inner(x0, self.impedance(u)[0])
-        lam = np.full(G, 1e-3)
-        nu = np.full(G, 2.0)
-        done = np.zeros(G, bool)
-        atol = 1e-8 * self.f * (self.m * self.m + self.mr.size)
-        S, g, cost, lin = self.schur(x, u)
+        lower = upper = None
         if fixed is not None:
-            S, g = _hold(S, g, fixed)
-        it = 0
-        for it in range(1, iters + 1):  # noqa: B007 - the count is returned
-            # Marquardt scaling, floored at 1e-10 of the largest diagonal entry: a parameter
-            # the data do not determine (zero curvature, e.g. the damper of a near-rigid
-            # joint) would otherwise get an undamped, huge step, and the step cap would
-            # shrink the whole step to nothing (a false convergence).
-            diag = np.einsum("gii->gi", S)
-            diag = np.maximum(diag, 1e-10 * np.max(diag, axis=1, keepdims=True) + 1e-300)
-            Sd = S + (lam[:, None] * diag)[:, :, None] * np.eye(P)
-            try:
-                du = -np.linalg.solve(Sd, g[..., None])[..., 0]
-            except np.linalg.LinAlgError:
-                du = -(np.linalg.pinv(Sd) @ g[..., None])[..., 0]
-            big = np.max(np.abs(du), axis=1)
-            du *= np.minimum(1.0, MAX_LOG_STEP / np.maximum(big, 1e-300))[:, None]
-            du[done] = 0.0
-            pred = -(2 * np.sum(g * du, axis=1) + np.einsum("gi,gij,gj->g", du, S, du))
-            u2 = u + du
-            lines = np.repeat(~done, self.f)
-            x2 = x.copy()
-            if lin is not None:  # linearised nuisance response as the warm start
-                dul = np.repeat(du, self.f, axis=0)
-                step = -(lin[0] + (lin[1] @ dul[..., None].astype(complex))[..., 0])
-                x2 = np.where(np.isfinite(step).all(axis=1)[:, None], x + step, x)
-            Z2 = self.impedance(u2)[0]
-            if np.any(lines):
-                li = np.flatnonzero(lines)
-                start = x2[li]
-                c_lin = self.evaluate(start, Z2[li], idx=li)["cost"]
-                c_old = self.evaluate(x[li], Z2[li], idx=li)["cost"]
-                start = np.where((c_lin <= c_old)[:, None], start, x[li])
-                x2[li] = self.inner(start, Z2[li], li)
-            cost2 = self._group_sum(self.evaluate(x2, Z2)["cost"])
-            gain = cost - cost2
-            ok = np.isfinite(cost2) & (gain > 0) & ~done
-            with np.errstate(all="ignore"):
-                rho = np.clip(gain / np.where(pred > 0, pred, np.inf), 0, 1)
-            okl = np.repeat(ok, self.f)
-            x = np.where(okl[:, None], x2, x)
-            u = np.where(ok[:, None], u2, u)
-            small = big < 1e-9
-            done |= (ok & (gain <= rtol * cost + atol)) | small | (lam > 1e12)
-            lam = np.where(ok, lam * np.maximum(1 / 3, 1 - (2 * rho - 1) ** 3), lam * nu)
-            nu = np.where(ok, 2.0, nu * 2)
-            if np.all(done):
-                break
-            S, g, cost, lin = self.schur(x, u)
-            if fixed is not None:
-                S, g = _hold(S, g, fixed)
-        S, g, cost, lin = self.schur(x, u)
-        converged = done & (lam <= 1e12)
-        return u, x, S, cost, converged, it
+            lower = np.where(fixed, u, -np.inf)
+            upper = np.where(fixed, u, np.inf)
+        atol = 1e-8 * self.f * (self.m * self.m + self.mr.size)
+        cb = _Outer(self, x0, fixed)
+        res = _lm.minimize(u, cb.evaluate, cb.normal_equations, lower=lower, upper=upper,
+                           max_step=MAX_LOG_STEP, rtol=rtol, atol=0.5 * atol, xtol=0.0,
+                           xatol=1e-9, max_iter=iters, mu0=1e-3, diag_floor=1e-10)
+        u = np.asarray(res.x, float).reshape(G, P)
+        x = cb.finish(u)
+        S, _, cost, _ = self.schur(x, u)
+        converged = np.isin(np.asarray(res.status).reshape(G), ("rtol", "xtol", "statistical"))
+        return u, x, S, cost, converged, int(res.iterations)
+
+
+class _Outer:
+    """The callbacks of :func:`fbslab._lm.minimize` for the outer problem of
+    :meth:`_Problem.solve`: the reduced cost ``min_x cost(x, u)`` of each group (the nuisance
+    ``x`` re-solved for every trial ``u``, warm-started from its linearised response) and the
+    projected Gauss-Newton matrix (3). ``_lm`` minimises ``cost / 2`` with the model
+    ``g^T d + d^T S d / 2``, i.e. today's ``cost + 2 g^T d + d^T S d`` halved.
+
+    The nuisance of a trial is committed when ``_lm`` accepts it: in ``normal_equations`` (the
+    accepted groups that go on iterating), and at the end for the groups whose last accepted
+    trial is the result (``_lm`` makes no call for them)."""
+
+    def __init__(self, prob: _Problem, x0: np.ndarray, fixed: np.ndarray | None) -> None:
+        self.p, self.fixed = prob, fixed
+        self.x = x0                      # committed nuisance (L, E)
+        self.u: np.ndarray | None = None  # committed parameters (G, P)
+        self.lin = None
+        self.trial: tuple[np.ndarray, np.ndarray] | None = None
+        self.start: tuple[np.ndarray, np.ndarray, Any] | None = None
+
+    def evaluate(self, u: np.ndarray, active: np.ndarray) -> np.ndarray:
+        """Reduced cost / 2 of the trial ``u`` (G, P) of the ``active`` groups (G,)."""
+        p = self.p
+        Z2 = p.impedance(u)[0]
+        if self.u is None:  # the start: solve the nuisance there; its normal equations follow
+            x2 = p.inner(self.x, Z2)
+            S, g, cost, lin = p.schur(x2, u)
+            self.start = (S, g, lin)
+            self.trial = (u.copy(), x2)
+            return 0.5 * cost
+        x, lin = self.x, self.lin
+        du = np.where(active[:, None], u - self.u, 0.0)
+        x2 = x.copy()
+        if lin is not None:  # linearised nuisance response as the warm start
+            dul = np.repeat(du, p.f, axis=0)
+            step = -(lin[0] + (lin[1] @ dul[..., None].astype(complex))[..., 0])
+            x2 = np.where(np.isfinite(step).all(axis=1)[:, None], x + step, x)
+        lines = np.repeat(active, p.f)
+        if np.any(lines):
+            li = np.flatnonzero(lines)
+            start = x2[li]
+            c_lin = p.evaluate(start, Z2[li], idx=li)["cost"]
+            c_old = p.evaluate(x[li], Z2[li], idx=li)["cost"]
+            start = np.where((c_lin <= c_old)[:, None], start, x[li])
+            x2[li] = p.inner(start, Z2[li], li)
+        self.trial = (u.copy(), x2)
+        return 0.5 * p._group_sum(p.evaluate(x2, Z2)["cost"])
+
+    def commit(self, mask: np.ndarray) -> None:
+        assert self.trial is not None
+        ut, xt = self.trial
+        okl = np.repeat(mask, self.p.f)
+        self.x = np.where(okl[:, None], xt, self.x)
+        self.u = ut.copy() if self.u is None else np.where(mask[:, None], ut, self.u)
+
+    def normal_equations(self, u: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        self.commit(mask)
+        if self.start is not None:  # at the start point, computed with its cost
+            (S, g, lin), self.start = self.start, None
+        else:
+            S, g, _, lin = self.p.schur(self.x, self.u)
+        if lin is not None:
+            if self.lin is None:
+                self.lin = lin
+            else:
+                okl = np.repeat(mask, self.p.f)
+                self.lin = (np.where(okl[:, None], lin[0], self.lin[0]),
+                            np.where(okl[:, None, None], lin[1], self.lin[1]))
+        if self.fixed is not None:
+            S, g = _hold(S, g, self.fixed)
+        return S, g
+
+    def finish(self, u: np.ndarray) -> np.ndarray:
+        """Commit the last trial of the groups whose result it is; the final nuisance."""
+        if self.trial is not None:
+            last = np.all(u == self.trial[0], axis=1) & np.any(u != self.u, axis=1)
+            if np.any(last):
+                self.commit(last)
+        return self.x
 
 
 def _hold(S: np.ndarray, g: np.ndarray, fixed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -494,8 +592,7 @@ def forward_fit(
             xc = prob.inner(x0, prob.impedance(c[None])[0], iters=8, atol=SCAN_INNER_ATOL)
             costs.append(float(prob.cost(xc, c[None])[0]))
         best = int(np.nanargmin(np.where(np.isfinite(costs), costs, np.inf)))
-        scanned = {"candidates": len(cands), "best": best,
-                   "costs": [c if np.isfinite(c) else None for c in costs]}
+        scanned = StartScan(len(cands), best, [c if np.isfinite(c) else None for c in costs])
         u0 = cands[best]
     u, x, S, cost, conv, it = prob.solve(u0[None], x0, iters=max_iter)
     restarts = 0
@@ -504,10 +601,7 @@ def forward_fit(
         # an inexact nuisance) away from the optimum: restart while the Gauss-Newton model
         # still predicts a decrease of the cost by more than RESTART_DECREASE.
         _, g_end, _, _ = prob.schur(x, u)
-        try:
-            dec = float(g_end[0] @ np.linalg.solve(S[0], g_end[0]))
-        except np.linalg.LinAlgError:
-            dec = float(g_end[0] @ np.linalg.pinv(S[0]) @ g_end[0])
+        dec = float(g_end[0] @ solve_lines(S[0], g_end[0][:, None])[:, 0])
         if not dec > RESTART_DECREASE * max(float(cost[0]) / prob.dof(), 1e-300):
             restarts -= 1
             break
@@ -519,10 +613,7 @@ def forward_fit(
     # (circular noise, E|r|^2 = 1): its Gauss-Newton matrix is S = Re J^H J, so
     # Cov(u) = (1/2) S^-1 s^2 (Seber & Wild 1989, Nonlinear Regression, eq. 2.21, with
     # sigma^2 = s^2 / 2 per real residual).
-    try:
-        cov = np.linalg.inv(S) * (0.5 * s2)
-    except np.linalg.LinAlgError:
-        cov = np.linalg.pinv(S) * (0.5 * s2)
+    cov = inv_lines(S) * (0.5 * s2)
     if not np.all(np.isfinite(cov)) or np.any(np.diag(cov) < 0):
         raise FitError("forward fit: the joint parameters are not identifiable from these data "
                        "(singular Gauss-Newton matrix); narrow the band or simplify the model")
@@ -547,11 +638,10 @@ def forward_fit(
             IllConditionedWarning, stacklevel=2)
     res = ForwardResult(u, cov, spec.decode(u), spec.value_std(u, cov), s2, Y_fit, it,
                         bool(conv[0]), None,
-                        {"eiv": eiv, "cost": float(cost[0]), "dof": prob.dof(),
-                         "n_lines": int(f), "coupled_entries": int(m * m),
-                         "subsystem_entries": int(prob.mr.size),
-                         "subsystem_snr": snr, "start_scan": scanned,
-                         "restarts": restarts})
+                        ForwardInfo(eiv=eiv, cost=float(cost[0]), dof=prob.dof(),
+                                    n_lines=int(f), coupled_entries=int(m * m),
+                                    subsystem_entries=int(prob.mr.size), subsystem_snr=snr,
+                                    start_scan=scanned, restarts=restarts))
     if bootstrap:
         res.bootstrap = _bootstrap(prob, data, C, Sb, owners, spec, u, x, int(bootstrap), seed,
                                    eiv, max_iter)
@@ -577,7 +667,7 @@ def _subsystem_snr(prob: _Problem, x: np.ndarray, u: np.ndarray) -> float:
 
 
 def _bootstrap(prob: _Problem, data: JointData, C, Sb, owners, spec: ParamSpec, u: np.ndarray,
-               x: np.ndarray, nboot: int, seed: int, eiv: bool, max_iter: int) -> dict[str, Any]:
+               x: np.ndarray, nboot: int, seed: int, eiv: bool, max_iter: int) -> Bootstrap:
     """Parametric bootstrap: replicates from the fitted model plus noise, refitted batched."""
     rng = np.random.default_rng(seed)
     f, m = C.data.shape[0], C.data.shape[1]
@@ -610,15 +700,15 @@ def _bootstrap(prob: _Problem, data: JointData, C, Sb, owners, spec: ParamSpec, 
     names = list(decoded[0])
     values = {q: np.stack([d[q] for d in decoded]) for q in names}
     est = spec.decode(u)
-    return {
-        "n": int(nboot),
-        "failed": failed,
-        "std": {q: values[q].std(axis=0, ddof=1) for q in names},
-        "bias": {q: values[q].mean(axis=0) - est[q] for q in names},
-        "percentile_95": {q: np.percentile(values[q], [2.5, 97.5], axis=0) for q in names},
-        "values": values,
-        "cov_u": np.cov(U.T) if U.shape[1] > 1 else np.atleast_2d(np.var(U, ddof=1)),
-    }
+    return Bootstrap(
+        n=int(nboot),
+        failed=failed,
+        std={q: values[q].std(axis=0, ddof=1) for q in names},
+        bias={q: values[q].mean(axis=0) - est[q] for q in names},
+        percentile_95={q: np.percentile(values[q], [2.5, 97.5], axis=0) for q in names},
+        values=values,
+        cov_u=np.cov(U.T) if U.shape[1] > 1 else np.atleast_2d(np.var(U, ddof=1)),
+    )
 
 
 def profile_fits(data: JointData, spec: ParamSpec, u: np.ndarray, Y_fit: np.ndarray,

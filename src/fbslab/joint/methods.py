@@ -78,6 +78,7 @@ from typing import Any
 
 import numpy as np
 
+from ..coupling import inv_lines, line_cond, pinv_lines, singular_limit
 from ..errors import IllConditionedWarning, LabelError, SingularInterfaceError, ValidationError
 from .problem import Block, JointData
 
@@ -100,8 +101,10 @@ class DirectEstimate:
         Lines in Hz.
     Z : ndarray, shape (n_freq, n, n), complex
         ``Z_J`` on each line (NaN on singular lines), N/m, N m/rad, ...
-    var : ndarray, shape (n_freq, n, n)
-        ``Var(Z_ij) = E|dZ_ij|^2`` to first order (inf on singular lines).
+    Z_var : ndarray, shape (n_freq, n, n)
+        ``Var(Z_ij) = E|dZ_ij|^2`` to first order (inf on singular lines); the name of the
+        same quantity in :class:`~fbslab.joint.JointEstimate`. ``var`` is its former name, a
+        deprecated alias for one release.
     cond : ndarray, shape (n_freq,)
         Error amplification of the method on each line (module docstring).
     method : str
@@ -111,37 +114,23 @@ class DirectEstimate:
 
     freq: np.ndarray
     Z: np.ndarray
-    var: np.ndarray
+    Z_var: np.ndarray
     cond: np.ndarray
     method: str
     info: dict[str, Any] = field(default_factory=dict)
 
+    @property
+    def var(self) -> np.ndarray:
+        """Deprecated alias of :attr:`Z_var` (one release)."""
+        warnings.warn("DirectEstimate.var is deprecated: use DirectEstimate.Z_var",
+                      DeprecationWarning, stacklevel=2)
+        return self.Z_var
+
 
 # ====================================================================== helpers
-def _cond(X: np.ndarray) -> np.ndarray:
-    s = np.linalg.svd(X, compute_uv=False)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        c = np.where(s[:, -1] > 0, s[:, 0] / np.where(s[:, -1] > 0, s[:, -1], 1.0), np.inf)
-    return np.where(np.isfinite(c), c, np.inf)
-
-
-def _singular_limit(m: int) -> float:
-    return 1.0 / (max(m, 1) * np.finfo(float).eps)
-
-
-def _inv(X: np.ndarray, good: np.ndarray) -> np.ndarray:
-    out = np.full(X.shape, np.nan, complex)
-    if np.any(good):
-        out[good] = np.linalg.inv(X[good])
-    return out
-
-
-def _pinv(X: np.ndarray, good: np.ndarray) -> np.ndarray:
-    """Pseudo-inverse of tall (or square) blocks, batched, (n_f, c, r)."""
-    out = np.full((X.shape[0], X.shape[2], X.shape[1]), np.nan, complex)
-    if np.any(good):
-        out[good] = np.linalg.pinv(X[good])
-    return out
+# Condition numbers (line_cond), the singular-line limit (singular_limit) and the batched
+# inverses and pseudo-inverses with NaN on singular lines (inv_lines, pinv_lines) are the
+# kernels of the coupling's interface solver (fbslab.coupling): one implementation of each.
 
 
 def _sym(X: np.ndarray) -> np.ndarray:
@@ -222,9 +211,9 @@ def _in_situ(data: JointData, cond_threshold: float) -> DirectEstimate:
     n, I = data.n, data.interface
     C = data.coupled_block(I, I)
     m = 2 * n
-    cond = _cond(C.data)
-    good = cond < _singular_limit(m)
-    Zc = _inv(C.data, good)
+    cond = line_cond(C.data)
+    good = cond < singular_limit(m)
+    Zc = inv_lines(C.data, good)
     a, b = np.arange(n), n + np.arange(n)
     Z = -0.5 * (Zc[:, a][:, :, b] + np.swapaxes(Zc[:, b][:, :, a], 1, 2))
     prop = _Propagator({"C": C})
@@ -243,10 +232,10 @@ def _decoupling(data: JointData, cond_threshold: float) -> DirectEstimate:
     Mb = data.side_block(data.b)
     Yaa, Ybb = _sym(Ma.data), _sym(Mb.data)
     m = 2 * n
-    ca, cb, cc = _cond(Yaa), _cond(Ybb), _cond(C.data)
-    good = (cc < _singular_limit(m)) & (ca < _singular_limit(n)) & (cb < _singular_limit(n))
-    Zc = _inv(C.data, good)
-    Ia, Ib = _inv(Yaa, good), _inv(Ybb, good)
+    ca, cb, cc = line_cond(Yaa), line_cond(Ybb), line_cond(C.data)
+    good = (cc < singular_limit(m)) & (ca < singular_limit(n)) & (cb < singular_limit(n))
+    Zc = inv_lines(C.data, good)
+    Ia, Ib = inv_lines(Yaa, good), inv_lines(Ybb, good)
     Delta = Zc.copy()
     Delta[:, :n, :n] -= Ia
     Delta[:, n:, n:] -= Ib
@@ -357,11 +346,11 @@ def _transfer_family(data: JointData, cond_threshold: float, internal_a: list[st
     info["coupled_directions"] = [("A->B" if nm == "T1" else "B->A") for nm, _ in dirs]
     Yaa = _sym(Ma.data[:, :n])
     Ybb = _sym(Mb.data[:, :n])
-    lim_p, lim_n = _singular_limit(max(len(pa), len(qb))), _singular_limit(n)
-    cX, cW = _cond(X), _cond(np.swapaxes(W, 1, 2))
+    lim_p, lim_n = singular_limit(max(len(pa), len(qb))), singular_limit(n)
+    cX, cW = line_cond(X), line_cond(np.swapaxes(W, 1, 2))
     good = (cX < lim_p) & (cW < lim_p)
-    Xp = _pinv(X, good)                          # (n x n_p)
-    Wp = np.swapaxes(_pinv(np.swapaxes(W, 1, 2), good), 1, 2)  # W^+ (n_q x n)
+    Xp = pinv_lines(X, good)                          # (n x n_p)
+    Wp = np.swapaxes(pinv_lines(np.swapaxes(W, 1, 2), good), 1, 2)  # W^+ (n_q x n)
     Ds = []
     for nm, T in dirs:
         if nm == "T1":
@@ -369,13 +358,13 @@ def _transfer_family(data: JointData, cond_threshold: float, internal_a: list[st
         else:  # D = Y_qb^+ Y_C,qp Y_ap^+ = W^+^T T2 X^+^T
             Ds.append(np.swapaxes(Wp, 1, 2) @ T.data @ np.swapaxes(Xp, 1, 2))
     D = sum(Ds) / len(Ds)
-    cD = _cond(np.nan_to_num(D) + (~good)[:, None, None] * np.eye(n))
+    cD = line_cond(np.nan_to_num(D) + (~good)[:, None, None] * np.eye(n))
     good &= cD < lim_n
-    Dinv = _inv(D, good)
+    Dinv = inv_lines(D, good)
     YJ = Dinv - Yaa - Ybb
-    cJ = _cond(np.nan_to_num(YJ) + (~good)[:, None, None] * np.eye(n))
+    cJ = line_cond(np.nan_to_num(YJ) + (~good)[:, None, None] * np.eye(n))
     good &= cJ < lim_n
-    Z = _inv(YJ, good)
+    Z = inv_lines(YJ, good)
     with np.errstate(invalid="ignore", divide="ignore"):
         rho = _norm2(np.nan_to_num(Dinv)) / np.maximum(_norm2(np.nan_to_num(YJ)), 1e-300)
     cond = cJ * np.maximum(rho, 1.0) * cD
@@ -478,7 +467,7 @@ def direct(
             tr = _transfer_family(data, np.inf, [], [], True, "transfer")
         pick = observed[:, None, None]
         ext.Z = np.where(pick, ext.Z, tr.Z)
-        ext.var = np.where(pick, ext.var, tr.var)
+        ext.Z_var = np.where(pick, ext.Z_var, tr.Z_var)
         ext.cond = np.where(observed, ext.cond, tr.cond)
         ext.info["lines_with_internal_rows"] = int(observed.sum())
         return ext

@@ -40,6 +40,7 @@ a sub-band fit is as accurate as the full band.
 from .fit import (
     DEFAULT_MAX_ORDER,
     DEFAULT_UPPER_ORDER,
+    FitInfo,
     auto_max_order,
     band_lines,
     fit,
@@ -54,6 +55,7 @@ from .poles import LSCFPoles, check_grid, lscf_poles
 
 __all__ = [
     "fit",
+    "FitInfo",
     "fit_each_reference",
     "band_lines",
     "auto_max_order",

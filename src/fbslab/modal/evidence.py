@@ -34,6 +34,7 @@ import scipy.linalg as sla
 from scipy.stats import chi2
 
 from .lsfd import basis
+from .varpro import orthonormal_factor
 
 __all__ = ["evidence", "evidence_threshold", "noise_variance", "EVIDENCE_ALPHA"]
 
@@ -91,7 +92,7 @@ def evidence(
     P = np.concatenate([G.real, G.imag], axis=0)
     sc = np.linalg.norm(P, axis=0)
     sc[sc == 0] = 1.0
-    Q, R = np.linalg.qr(P / sc)
+    Q, R, _ = orthonormal_factor(P / sc)  # CholeskyQR2 (Householder fallback; h1-refine)
     rhs = np.concatenate([Hw.real, Hw.imag], axis=0)
     z = Q.T @ rhs
     e = rhs - Q @ z

@@ -22,7 +22,7 @@ Pipeline (every step vectorised over the frequency lines):
    ``get_constants`` (LSFD), per FRF column, on the data less the higher upper-residual terms
    ``UR_k s^k, k >= 1`` of the joint LSFD (sdypy-EMA has only the constant); by the projection
    theorem the result is the joint least-squares solution, cross-checked by our own LSFD
-   (``info["lsfd_sdypy_vs_own"]``);
+   (``info.lsfd_sdypy_vs_own``);
 7. the picked poles that refinement could not settle become residual poles, the ones
    without evidence at the refined poles are dropped (:mod:`fbslab.modal.evidence`), ``n_modes``
    keeps the N with the most evidence; a pole whose residue matrix has a second rank-1 part
@@ -42,15 +42,16 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import fields, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
 
+from .._records import Record
 from .._validate import check_band as _band
 from ..errors import FitError, IllConditionedWarning, ValidationError
 from ..frf import FRF
-from .evidence import drop_unevident, evidence, evidence_threshold
+from .evidence import EVIDENCE_ALPHA, drop_unevident, evidence, evidence_threshold
 from .lsfd import (
     drop_insignificant,
     ema_constants,
@@ -65,8 +66,97 @@ from .model import ModalModel, scale_shapes
 from .picker import PickerOptions, insignificant_reason, pick_poles
 from .plscf import plscf_poles
 from .poles import LSCFPoles, check_grid, lscf_poles
+from .uncertainty import pole_uncertainty
 
-__all__ = ["fit", "fit_each_reference", "band_lines", "DEFAULT_MAX_ORDER", "DEFAULT_UPPER_ORDER"]
+__all__ = ["fit", "FitInfo", "fit_each_reference", "band_lines", "DEFAULT_MAX_ORDER", "DEFAULT_UPPER_ORDER"]
+
+@dataclass
+class FitInfo(Record):
+    """Diagnostics of one modal fit (``ModalModel.info``); :meth:`to_dict` for JSON.
+
+    Attributes
+    ----------
+    estimator : str
+        Pole estimator that ran: pLSCF (poly-reference) or sdypy-EMA's LSCF.
+    max_order, min_orders : int
+        Highest model order of the stabilisation, and the orders a cluster had to populate.
+    max_order_auto : dict or None
+        How the automatic order was chosen (``cap``: its upper limit), None when given.
+    n_lines : int
+        Frequency lines fitted. ``lscf_band_hz``: [f0, f1] of the pole estimator's lines.
+    zero_hz_line_dropped : bool
+    lower_residual, upper_residual : bool
+        Residual terms in the model; ``upper_order`` the upper one's order (or None).
+    n_discarded_poles : int
+        Poles of the stabilisation diagram outside every cluster.
+    rejected : list
+        Clusters rejected by the picker, with their reasons.
+    lscf_poles : list of [re, im]
+        Estimator poles (rad/s) of the reported modes, before refinement.
+    refinement : dict or None
+        The pole refinement's report (evaluations, status, poles reverted or at a bound,
+        ``joint_after_split`` when split roots were refined again with all poles).
+    pseudo_pole_test, ghosts_next_to_modes_dropped_hz, merged_roots_split_hz
+        What the edge pseudo-pole test kept, the ghosts left out, the repeated-root
+        candidates split into two modes (Hz); None when not applicable.
+    evidence, significance, significance_with_pseudo_poles, multiplicity : list
+        Per mode: RSS drop in noise variances, significance (without and with the edge
+        pseudo-poles), multiplicity (1, or 2 for a repeated root).
+    evidence_threshold : float or None
+    residual_poles_lscf_hz, residual_pole_list, n_residual_poles
+        The residual poles (Hz; each with its reason) kept in the model, not modes.
+    lsfd_condition, lsfd_condition_with_residual_poles : float
+        Condition numbers of the final LSFD basis. ``lsfd_sdypy_vs_own``: agreement of
+        sdypy-EMA's LSFD with fbslab's (relative), or None.
+    relative_rms_misfit, relative_rms_misfit_max : float
+        Misfit of the regenerated FRFs (relative to each FRF's RMS): overall and worst FRF.
+    noise_rms : list of float
+        Estimated noise RMS per FRF column; ``noise_relative_rms`` overall (relative), and
+        ``misfit_to_noise`` their ratio (1 when the model explains the data to the noise).
+    unresolved : list of dict
+        Bands where the misfit stays far above the noise (band, modes, suspected
+        multiplicity, note).
+    retry : dict or None
+        The automatic order's retry of a fit that left bands unresolved (both orders,
+        misfits, unresolved counts, the order kept); None when there was none.
+    """
+
+    estimator: str = ""
+    max_order: int = 0
+    max_order_auto: dict[str, Any] | None = None
+    min_orders: int = 0
+    n_lines: int = 0
+    lscf_band_hz: list[float] = field(default_factory=list)
+    zero_hz_line_dropped: bool = False
+    lower_residual: bool = False
+    upper_residual: bool = False
+    upper_order: int | None = None
+    n_discarded_poles: int = 0
+    rejected: list[Any] = field(default_factory=list)
+    lscf_poles: list[list[float]] = field(default_factory=list)
+    refinement: dict[str, Any] | None = None
+    pseudo_pole_test: dict[str, Any] | None = None
+    ghosts_next_to_modes_dropped_hz: list[float] | None = None
+    merged_roots_split_hz: list[float] | None = None
+    evidence: list[float] = field(default_factory=list)
+    evidence_threshold: float | None = None
+    significance: list[float] = field(default_factory=list)
+    significance_with_pseudo_poles: list[float] = field(default_factory=list)
+    multiplicity: list[int] = field(default_factory=list)
+    residual_poles_lscf_hz: list[float] = field(default_factory=list)
+    residual_pole_list: list[dict[str, Any]] = field(default_factory=list)
+    n_residual_poles: int = 0
+    lsfd_condition: float | None = None
+    lsfd_condition_with_residual_poles: float | None = None
+    lsfd_sdypy_vs_own: float | None = None
+    relative_rms_misfit: float = float("nan")
+    relative_rms_misfit_max: float = float("nan")
+    noise_rms: list[float] = field(default_factory=list)
+    noise_relative_rms: float = float("nan")
+    misfit_to_noise: float = float("nan")
+    unresolved: list[dict[str, Any]] = field(default_factory=list)
+    retry: dict[str, Any] | None = None
+
 
 #: Highest LSCF model order (pole pairs) when none is given (capped by the lines in the band).
 DEFAULT_MAX_ORDER = 30
@@ -202,7 +292,7 @@ def fit(
     lower_residual, upper_residual : bool
         Fit ``-LR/omega^2`` (rigid-body modes, modes below the band) and the upper residual
         (modes above the band), each with the pseudo-poles of its edge when they pass
-        :func:`fbslab.modal.lsfd.pseudo_pole_test` (``info["pseudo_pole_test"]``).
+        :func:`fbslab.modal.lsfd.pseudo_pole_test` (``info.pseudo_pole_test``).
     upper_order : int
         Polynomial order in ``s = i omega`` of the upper residual: 0 is sdypy-EMA's constant;
         the default 3 (constant, s, s^2, s^3) also follows the damping and the curvature of the
@@ -227,7 +317,94 @@ def fit(
     Notes
     -----
     Rigid-body modes are handled by the lower residual, see the module docstring.
+
+    Retry: with the automatic order (``max_order`` not given), a fit that leaves bands
+    unresolved (:func:`unresolved_bands`: misfit far above the noise) is run again at a
+    higher order (:func:`retry_order`; close modes the lower orders merge separate at higher
+    ones); the better attempt is returned, and
+    ``info.retry`` records both. The retry is kept when it leaves fewer bands unresolved
+    and no higher misfit. Bands still unresolved are warned about, naming the band, the modes
+    in it and the suspected multiplicity.
     """
+    kwargs = dict(band=band, n_modes=n_modes, lower_residual=lower_residual,
+                  upper_residual=upper_residual, upper_order=upper_order, refine=refine,
+                  estimator=estimator, options=options, **picker_options)
+    with warnings.catch_warnings(record=True) as w1:
+        warnings.simplefilter("always")
+        mm = _fit_once(frf, max_order=max_order, **kwargs)
+    chosen = w1
+    first = mm.info
+    if max_order is None and first.unresolved:
+        order2 = retry_order(first)
+        if order2 > first.max_order:
+            try:
+                with warnings.catch_warnings(record=True) as w2:
+                    warnings.simplefilter("always")
+                    mm2 = _fit_once(frf, max_order=order2, **kwargs)
+            except FitError:
+                mm2 = None
+            r2 = mm2.info.misfit_to_noise if mm2 is not None else math.inf
+            # the retry is kept when it resolves bands (fewer left) without a higher misfit
+            better = mm2 is not None and len(mm2.info.unresolved) < \
+                len(first.unresolved) and r2 <= first.misfit_to_noise
+            kept = order2 if better else first.max_order
+            retry = {"orders": [int(first.max_order), int(order2)],
+                     "misfit_to_noise": [float(first.misfit_to_noise),
+                                         float(r2) if math.isfinite(r2) else None],
+                     "unresolved_bands": [len(first.unresolved),
+                                          len(mm2.info.unresolved) if mm2 is not None
+                                          else None],
+                     "kept_order": int(kept)}
+            if kept == order2:
+                mm, chosen = mm2, w2
+                mm.info.max_order_auto = first.max_order_auto
+            mm.info.retry = retry
+            for u in mm.info.unresolved:
+                u["note"] += f" (fits at orders {retry['orders'][0]} and {retry['orders'][1]})"
+    for x in chosen:  # the warnings of the attempt returned, under the caller's filters
+        msg = str(x.message)
+        if issubclass(x.category, UserWarning) and msg.startswith("misfit ") and \
+                mm.info.retry is not None:
+            msg += f" (fits at orders {mm.info.retry['orders'][0]} and " \
+                   f"{mm.info.retry['orders'][1]})"
+        warnings.warn(msg, x.category, stacklevel=2)
+    return mm
+
+
+#: Orders added per suspected extra mode of the unresolved bands when a fit is retried.
+RETRY_ORDERS_PER_MODE = 4
+
+
+def retry_order(info: FitInfo) -> int:
+    """Model order of the retry of a fit that left bands unresolved (see :func:`fit`).
+
+    ``max(1.25 order, order + RETRY_ORDERS_PER_MODE * sum(multiplicity - modes found) +
+    ORDER_MARGIN)``, within the automatic cap (``MAX_AUTO_ORDER`` and the lines of the
+    band). Returns the same order when the cap leaves no room.
+    """
+    order = int(info.max_order)
+    extra = sum(max(int(u["suspected_multiplicity"]) - len(u["modes_hz"]), 1)
+                for u in info.unresolved)
+    want = max(int(math.ceil(1.25 * order)), order + RETRY_ORDERS_PER_MODE * extra + ORDER_MARGIN)
+    cap = (info.max_order_auto or {}).get("cap", order)
+    return int(min(want, cap))
+
+
+def _fit_once(
+    frf: FRF,
+    band: tuple[float, float] | None = None,
+    n_modes: int | None = None,
+    max_order: int | None = None,
+    *,
+    lower_residual: bool = True,
+    upper_residual: bool = True,
+    upper_order: int = DEFAULT_UPPER_ORDER,
+    refine: bool = True,
+    estimator: str = "auto",
+    options: PickerOptions | None = None,
+    **picker_options: Any,
+) -> ModalModel:
+    """One fit at one order (see :func:`fit`)."""
     if not isinstance(frf, FRF):
         raise ValidationError(f"fit: expected an FRF, got {type(frf).__name__}")
     if n_modes is not None and (isinstance(n_modes, bool) or not isinstance(n_modes, int | np.integer)
@@ -295,20 +472,20 @@ def fit(
                        + (f"; clusters: {near}" if near else ""))
     ids = list(stab.picked) + list(stab.residual)
     poles0 = np.array([stab.cluster_by_id(c).pole for c in ids])
-    info: dict[str, Any] = {
-        "estimator": "sdypy-EMA LSCF (references stacked)" if isinstance(lscf, LSCFPoles)
-                     else "pLSCF (poly-reference)",
-        "max_order": int(max_order),
-        "max_order_auto": auto_info,
-        "min_orders": int(stab.min_orders),
-        "n_lines": int(n_f),
-        "lscf_band_hz": [float(freq_l[0]), float(freq_l[-1])],
-        "zero_hz_line_dropped": bool(frf.freq[0] == 0 and (band is None or band[0] <= 0)),
-        "lower_residual": bool(lower_residual),
-        "upper_residual": bool(upper_residual),
-        "upper_order": int(upper_order) if upper_residual else None,
-        "n_discarded_poles": stab.n_discarded,
-    }
+    info = FitInfo(
+        estimator="sdypy-EMA LSCF (references stacked)" if isinstance(lscf, LSCFPoles)
+                  else "pLSCF (poly-reference)",
+        max_order=int(max_order),
+        max_order_auto=auto_info,
+        min_orders=int(stab.min_orders),
+        n_lines=int(n_f),
+        lscf_band_hz=[float(freq_l[0]), float(freq_l[-1])],
+        zero_hz_line_dropped=bool(frf.freq[0] == 0 and (band is None or band[0] <= 0)),
+        lower_residual=bool(lower_residual),
+        upper_residual=bool(upper_residual),
+        upper_order=int(upper_order) if upper_residual else None,
+        n_discarded_poles=stab.n_discarded,
+    )
     # the clusters found insignificant by the picker (ghost and noise poles) stay residual
     # poles, held at their LSCF values: refined, a ghost drifts to its bounds
     ghost = np.array([stab.cluster_by_id(c).reason.startswith("insignificant") for c in ids])
@@ -322,7 +499,7 @@ def fit(
         near = np.zeros(len(ids), bool)
         near[np.flatnonzero(ghost)[d.any(axis=1)]] = True
         if near.any():
-            info["ghosts_next_to_modes_dropped_hz"] = [float(x) for x in
+            info.ghosts_next_to_modes_dropped_hz = [float(x) for x in
                                                        np.abs(poles0[near]) / (2 * np.pi)]
             for c in np.array(ids)[near]:
                 pre_reasons[int(c)] = ("insignificant ghost within the half-power band of a "
@@ -344,7 +521,7 @@ def fit(
             # criterion) are left out, and the poles refined again without them
             test = pseudo_pole_test(poles, omega, Hw, sides, frf.quantity, lower_residual,
                                     n_upper)
-            info["pseudo_pole_test"] = test
+            info.pseudo_pole_test = test
             if not all(test[k]["keep"] for k in sides if sides[k].size):
                 fixed = np.concatenate([np.zeros(0, complex)]
                                        + [sides[k] for k in sides if test[k]["keep"]])
@@ -353,13 +530,40 @@ def fit(
                 poles, rinfo = run(fixed)
         rinfo["reverted"] = [int(np.flatnonzero(~ghost)[k]) for k in rinfo["reverted"]]
         rinfo["at_bound"] = [int(np.flatnonzero(~ghost)[k]) for k in rinfo["at_bound"]]
-        info["refinement"] = rinfo
+        info.refinement = rinfo
         if rinfo["reverted"]:
             fk = ", ".join(f"{abs(poles[k]) / 2 / np.pi:.6g}" for k in rinfo["reverted"])
             warnings.warn(f"pole refinement stopped on its search bound for the pole(s) at {fk} "
                           "Hz: the LSCF start was far from the optimum; kept at the LSCF pole "
                           "as residual pole(s), not reported as modes",
                           UserWarning, stacklevel=2)
+    if refine:
+        # a pole that absorbed a second root of the same orders: one pole (a repeated root)
+        # or two close modes? the two-pole model, refined, is kept when both poles are
+        # evident in it (each explains the data beyond the other: fbslab.modal.evidence)
+        ids, poles, poles0, ghost, stab, split = _split_merged(
+            ids, poles, poles0, ghost, stab, omega, H2d, Hw, rms, frf.quantity,
+            lower_residual, n_upper, fixed, opt, set(info.refinement["reverted"]))
+        if split:
+            info.merged_roots_split_hz = split
+            # each split was refined with every other pole held: refine all of them together
+            # once more, so that every pole is at the optimum of the final model (its
+            # standard error, fbslab.modal.uncertainty, is first-order about that optimum)
+            # (the poles already reverted stay held where they are: residual poles)
+            free = ~ghost
+            free[list(info.refinement["reverted"])] = False
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                poles[free], ri2 = refine_poles(
+                    poles[free], omega, H2d, 1.0 / rms, frf.quantity, lower_residual,
+                    n_upper, zeta_max=opt.zeta_max, fixed=np.concatenate([poles[~free],
+                                                                          fixed]))
+            back = np.flatnonzero(free)
+            info.refinement["joint_after_split"] = {
+                "nfev": ri2["nfev"], "status": ri2["status"],
+                "reverted": [int(back[k]) for k in ri2["reverted"]]}
+            info.refinement["reverted"] = sorted(
+                set(info.refinement["reverted"]) | {int(back[k]) for k in ri2["reverted"]})
     # modes: the significant, evident poles in the band that the refinement settled; the
     # others (ghost poles, edge clusters of the LSCF margin, a pole refined across an edge, a
     # pole the refinement could not settle) are residual poles; poles with no evidence in the
@@ -370,18 +574,22 @@ def fit(
     reasons: dict[int, str] = dict(pre_reasons)
     dropped = np.zeros(len(ids), bool)
     if refine:
-        for k in info["refinement"]["reverted"]:
+        for k in info.refinement["reverted"]:
             if is_mode[k]:
                 is_mode[k] = False
                 reasons[ids[k]] = ("refinement could not settle it (stopped on its search "
                                    "bound): kept as a residual pole, not a mode")
     if refine and opt.min_significance is not None and is_mode.any():
         # significance again at the refined poles
+        idx = np.flatnonzero(is_mode)
+        pos = {ids[k]: a for a, k in enumerate(idx)}
+        partners = [[pos[q] for q in stab.cluster_by_id(ids[k]).partners if q in pos]
+                    for k in idx]
         kept, sig, sig_p = drop_insignificant(poles[is_mode], omega_l, Hl,
                                               opt.min_significance, frf.quantity,
                                               lower_residual, n_upper, pseudo_l,
-                                              poles[~is_mode & ~ghost & ~in_band])
-        idx = np.flatnonzero(is_mode)
+                                              poles[~is_mode & ~ghost & ~in_band],
+                                              partners=partners)
         is_mode[idx[~kept]] = False
         for k in np.flatnonzero(~kept):
             reasons[ids[idx[k]]] = insignificant_reason(float(sig[k]), float(sig_p[k]),
@@ -397,7 +605,7 @@ def fit(
         evid[idx] = ev
         is_mode[idx[~kept]] = False
         dropped[idx[~kept]] = True
-        info["evidence_threshold"] = float(thr)
+        info.evidence_threshold = float(thr)
         for k in np.flatnonzero(~kept):
             reasons[ids[idx[k]]] = (f"no evidence in the data at the refined pole: {ev[k]:.3g}"
                                     f" < {thr:.3g} noise variances: a noise pole, dropped")
@@ -424,22 +632,22 @@ def fit(
     stab = _reclassify(stab, ids, is_mode, reasons, ev_by_id)
     if not is_mode.any():
         raise FitError(f"no stable mode left in {bdesc} after the pole refinement")
-    info["lscf_poles"] = [[float(p.real), float(p.imag)] for p in poles0[is_mode]]
+    info.lscf_poles = [[float(p.real), float(p.imag)] for p in poles0[is_mode]]
     edge = poles[~is_mode]
     poles = poles[is_mode]
     order = np.argsort(np.abs(poles))
     poles = poles[order]
     mode_ids = [c for k, c in enumerate(ids) if is_mode[k]]
     stab = replace(stab, picked=tuple(int(mode_ids[k]) for k in order))
-    info["residual_poles_lscf_hz"] = [float(x) for x in np.abs(edge) / (2 * np.pi)]
-    info["evidence"] = [float(x) for x in evid[is_mode][order]]
-    info["residual_pole_list"] = [
+    info.residual_poles_lscf_hz = [float(x) for x in np.abs(edge) / (2 * np.pi)]
+    info.evidence = [float(x) for x in evid[is_mode][order]]
+    info.residual_pole_list = [
         {"frequency_hz": float(abs(p) / (2 * np.pi)), "damping_ratio": float(-p.real / abs(p)),
          "reason": stab.cluster_by_id(c).reason}
         for p, c in zip(edge, [c for k, c in enumerate(ids) if not is_mode[k]])]
     fixed = np.concatenate([edge, fixed])
-    info["n_residual_poles"] = int(fixed.size)
-    info["rejected"] = stab.rejected
+    info.n_residual_poles = int(fixed.size)
+    info.rejected = stab.rejected
     rel = np.abs(np.diff(poles)) / np.abs(poles[1:])
     if np.any(rel < 1e-6):
         k = int(np.argmin(rel))
@@ -454,8 +662,8 @@ def fit(
     p_all = np.concatenate([poles, fixed])
     R_own, LR_own, UR_own, cond = lsfd(p_all, omega, H2d, frf.quantity, lower_residual, n_upper)
     cond_modes = lsfd_condition(poles, fixed, omega, frf.quantity, lower_residual, n_upper)
-    info["lsfd_condition"] = cond_modes
-    info["lsfd_condition_with_residual_poles"] = cond
+    info.lsfd_condition = cond_modes
+    info.lsfd_condition_with_residual_poles = cond
     if cond_modes > 1e10:
         warnings.warn(f"LSFD design matrix is ill-conditioned (condition number "
                       f"{cond_modes:.3g}): residues may carry amplified noise",
@@ -471,17 +679,17 @@ def fit(
     R_all = np.concatenate([R, R_own[:, m:]], axis=1)
     UR = np.concatenate([UR0[:, None], UR_own[:, 1:]], axis=1) if n_upper else UR_own
     scale = max(float(np.abs(R_own[:, :m]).max()), 1e-300)
-    info["lsfd_sdypy_vs_own"] = float(np.abs(R_all[:, :m] - R_own[:, :m]).max() / scale)
+    info.lsfd_sdypy_vs_own = float(np.abs(R_all[:, :m] - R_own[:, :m]).max() / scale)
     fitted = synthesise(p_all, R_all, LR, UR, omega, frf.quantity)
     err = np.sqrt(np.mean(np.abs(fitted - H2d) ** 2, axis=0)) / rms
-    info["relative_rms_misfit"] = float(np.sqrt(np.mean(err**2)))
-    info["relative_rms_misfit_max"] = float(err.max())
+    info.relative_rms_misfit = float(np.sqrt(np.mean(err**2)))
+    info.relative_rms_misfit_max = float(err.max())
     s_n = significance(np.concatenate([poles, edge]), omega, Hw, frf.quantity, lower_residual,
                        n_upper)[:m]
     s_p = significance(np.concatenate([poles, edge]), omega, Hw, frf.quantity, lower_residual,
                        n_upper, fixed[edge.size:])[:m]
-    info["significance"] = [float(x) for x in s_n]
-    info["significance_with_pseudo_poles"] = [float(x) for x in s_p]
+    info.significance = [float(x) for x in s_n]
+    info.significance_with_pseudo_poles = [float(x) for x in s_p]
     residues = R_all[:, :m].reshape(n_out, n_in, m)
     # repeated roots: a pole whose residue matrix has a second rank-1 part with evidence
     # (noise variance: the larger of the robust estimate and the misfit, so that a poor fit
@@ -491,16 +699,16 @@ def fit(
     cand = np.array([stab.cluster_by_id(c).coincident > 0 for c in stab.picked], bool)
     mult = multiplicity(poles, residues, omega, rms.reshape(n_out, n_in),
                         np.maximum(sigma2, err**2), frf.quantity, cand)
-    info["multiplicity"] = [int(x) for x in mult]
-    info["noise_rms"] = [float(x) for x in np.sqrt(sigma2) * rms]
+    info.multiplicity = [int(x) for x in mult]
+    info.noise_rms = [float(x) for x in np.sqrt(sigma2) * rms]
     noise_rel = float(np.sqrt(np.mean(sigma2)))
-    info["noise_relative_rms"] = noise_rel
-    info["misfit_to_noise"] = float(info["relative_rms_misfit"] / max(noise_rel, 1e-300))
+    info.noise_relative_rms = noise_rel
+    info.misfit_to_noise = float(info.relative_rms_misfit / max(noise_rel, 1e-300))
     # (noise floor 1e-3 of each FRF's RMS: noise-free data, e.g. a coupled prediction, are
     # fitted to the model's accuracy, not to a noise level)
-    info["unresolved"] = unresolved_bands(freq, (fitted - H2d) / rms,
+    info.unresolved = unresolved_bands(freq, (fitted - H2d) / rms,
                                           np.maximum(sigma2, UNRESOLVED_FLOOR**2), poles)
-    for u in info["unresolved"]:
+    for u in info.unresolved:
         warnings.warn(f"misfit {u['misfit_to_noise']:.3g}x the estimated noise in "
                       f"{u['band_hz'][0]:.6g}-{u['band_hz'][1]:.6g} Hz: {u['note']}",
                       UserWarning, stacklevel=2)
@@ -508,8 +716,8 @@ def fit(
         poles, residues, rep = split_repeated(poles, residues, mult)
         stab = replace(stab, picked=tuple(stab.picked[k] for k in rep))
         for key in ("significance", "significance_with_pseudo_poles", "evidence", "lscf_poles"):
-            if len(info.get(key, ())) == mult.size:
-                info[key] = [info[key][k] for k in rep]
+            if len(getattr(info, key)) == mult.size:
+                setattr(info, key, [getattr(info, key)[k] for k in rep])
     scaled = scale_shapes(residues, frf.outputs, frf.inputs)
     dofs, shapes = scaled if scaled is not None else ((), None)
     return ModalModel(
@@ -518,10 +726,61 @@ def fit(
         band=(lo, hi), quantity=frf.quantity, dofs=dofs, shapes=shapes, stabilisation=stab,
         info=info, residual_poles=fixed,
         residual_residues=R_all[:, m:].reshape(n_out, n_in, fixed.size),
+        # standard errors of the poles (fbslab.modal.uncertainty; h1-refine)
+        pole_covariance=pole_uncertainty(poles, fixed, omega, H2d, 1.0 / rms, frf.quantity,
+                                         lower_residual, n_upper).covariance if refine else None,
     )
 
 
 ESTIMATORS = ("auto", "plscf", "lscf")
+
+
+def _split_merged(ids, poles, poles0, ghost, stab, omega, H2d, Hw, rms, quantity, lower,
+                  n_upper, fixed, opt, reverted):
+    """Test each pole that absorbed a second root of the same model orders (a repeated-root
+    candidate of the picker, :func:`fbslab.modal.picker.coincident`) against two poles.
+
+    The two roots (this pole refined, the absorbed cluster's LSCF pole) are refined together,
+    every other pole held; the two-pole model replaces the one-pole one when neither ended on
+    a search bound, they stay apart, and each has evidence in it (its RSS drop, in noise
+    variances, beyond the evidence threshold: :mod:`fbslab.modal.evidence`; the one-pole
+    model with a free, rank-2 residue matrix is the null hypothesis). A true repeated root
+    fails: its two poles are collinear and neither explains anything beyond the other.
+
+    Returns the updated ``ids, poles, poles0, ghost, stab`` and the frequencies (Hz) of the
+    poles split.
+    """
+    split: list[float] = []
+    for k in range(len(ids)):  # picked clusters (few), not lines
+        cl = stab.cluster_by_id(ids[k])
+        if ghost[k] or not cl.merged or k in reverted:
+            continue
+        other = stab.cluster_by_id(cl.merged[0])
+        held = np.concatenate([np.delete(poles, k), fixed])
+        start = np.array([poles[k], other.pole])
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            try:
+                p2, ri = refine_poles(start, omega, H2d, 1.0 / rms, quantity, lower, n_upper,
+                                      zeta_max=opt.zeta_max, fixed=held)
+            except (FitError, np.linalg.LinAlgError):
+                continue
+        if ri["reverted"] or ri["at_bound"] or abs(p2[0] - p2[1]) < 1e-6 * abs(p2[0]):
+            continue
+        ev, _ = evidence(p2, omega, Hw, quantity, lower, n_upper, held)
+        if ev.min() < evidence_threshold(omega.size, Hw.shape[1], opt.evidence_alpha
+                                         or EVIDENCE_ALPHA):
+            continue
+        poles = np.concatenate([poles, p2[1:]])
+        poles[k] = p2[0]
+        poles0 = np.concatenate([poles0, [other.pole]])
+        ghost = np.concatenate([ghost, [False]])
+        ids = list(ids) + [int(other.id)]
+        stab = replace(stab, clusters=tuple(
+            replace(c, coincident=0, merged=()) if c.id == cl.id else c
+            for c in stab.clusters))
+        split.append(float(abs(p2[0]) / (2 * np.pi)))
+    return ids, poles, poles0, ghost, stab, split
 #: A second singular value of a pole's residue matrix above this fraction of the first, and
 #: with evidence in the data, makes the pole a repeated root (two modes).
 REPEATED_RATIO = 0.05

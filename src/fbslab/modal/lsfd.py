@@ -42,6 +42,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from .._lm import minimize
 from ..frf import QUANTITIES
 from ..models.lumped import chunk_lines
 from ..progress import detail
@@ -64,6 +65,13 @@ SIGNIFICANCE_MIN_WINDOW = 0.05
 PSEUDO_SIGNIFICANCE = 0.15
 #: Pseudo-poles closer than this many half-power half-widths to a pole are left out.
 PSEUDO_CLEARANCE = 3.0
+#: A mode that is significant only together with its overlapping partners must still carry
+#: this fraction of the significance threshold alone, in the model without pseudo-poles
+#: (:func:`drop_insignificant`): the ghosts next to modes of the reducer's coupled
+#: predictions (805.5, 1346.5, 2807.9 Hz, Nelson-Crandall coupling) carry 0.0011-0.0021 of
+#: the data (0.025-0.047 of the threshold), each mode of the 10 %-damped pair 46.2 / 46.8 Hz
+#: 0.0072 (0.16).
+GROUP_SIGNIFICANCE_FLOOR = 0.1
 
 
 def _q(omega: np.ndarray, quantity: str) -> np.ndarray:
@@ -356,6 +364,7 @@ def significance(
     lower: bool = True,
     n_upper: int = 1,
     fixed: np.ndarray | None = None,
+    groups: list[list[int]] | None = None,
 ) -> np.ndarray:
     """Share of the data near its frequency that each mode alone accounts for.
 
@@ -385,24 +394,31 @@ def significance(
         FRFs, columns scaled to unit RMS over the band (the column weighting of the sum).
     quantity, lower, n_upper, fixed
         The model of :func:`lsfd` (``fixed`` poles are part of the residual terms).
+    groups : list of list of int, optional
+        Sets of modes (indices into ``poles``) removed together, each over the union of its
+        members' windows: the share of the data no term outside the group can take over.
+        Default: each mode on its own.
 
     Returns
     -------
-    ndarray, shape (m,)
+    ndarray, shape (m,) or (len(groups),)
     """
     poles = np.asarray(poles, complex)
     fixed = np.zeros(0, complex) if fixed is None else np.asarray(fixed, complex)
     m, M = poles.size, poles.size + fixed.size
     G = basis(np.concatenate([poles, fixed]), omega, quantity, lower, n_upper)
-    windows = []
+    own = []
     for r in range(m):
         wr = abs(poles[r])
         hw = max(SIGNIFICANCE_ZETAS * (-poles[r].real / wr), SIGNIFICANCE_MIN_WINDOW)
-        windows.append((omega >= wr * (1 - hw)) & (omega <= wr * (1 + hw)))
-    fast = _downdated_significance(G, Hw, [[r, M + r] for r in range(m)], windows)
+        own.append((omega >= wr * (1 - hw)) & (omega <= wr * (1 + hw)))
+    groups = [[r] for r in range(m)] if groups is None else [list(g) for g in groups]
+    windows = [np.any([own[r] for r in g], axis=0) for g in groups]
+    cols = [[r for r in g] + [M + r for r in g] for g in groups]
+    fast = _downdated_significance(G, Hw, cols, windows)
     if fast is not None:
         return fast
-    return _refitted_significance(G, Hw, M, windows)
+    return _refitted_significance(G, Hw, cols, windows)
 
 
 #: Above this condition number of the column-scaled design, :func:`significance` refits
@@ -430,7 +446,7 @@ def _downdated_significance(G: np.ndarray, Hw: np.ndarray, groups: list[list[int
     P = np.concatenate([G.real, G.imag], axis=0)
     sc = np.linalg.norm(P, axis=0)
     sc[sc == 0] = 1.0
-    Q, R = np.linalg.qr(P / sc)
+    Q, R, _ = orthonormal_factor(P / sc)  # CholeskyQR2 (Householder fallback; h1-refine)
     sv = np.linalg.svd(R, compute_uv=False)
     if not sv[-1] > sv[0] / SIGNIFICANCE_DOWNDATE_COND:
         return None
@@ -451,9 +467,10 @@ def _downdated_significance(G: np.ndarray, Hw: np.ndarray, groups: list[list[int
     return out
 
 
-def _refitted_significance(G: np.ndarray, Hw: np.ndarray, M: int, windows: list[np.ndarray]
-                           ) -> np.ndarray:
-    """:func:`significance` by one QR refit per mode (robust to a nearly redundant basis)."""
+def _refitted_significance(G: np.ndarray, Hw: np.ndarray, groups: list[list[int]],
+                           windows: list[np.ndarray]) -> np.ndarray:
+    """:func:`significance` by one QR refit per mode (robust to a nearly redundant basis);
+    ``groups``: the basis columns removed for each entry."""
     e0 = np.abs(_projection_residual(G, Hw)) ** 2
     out = np.zeros(len(windows))
     for r, win in enumerate(windows):  # one refit per mode (not per line)
@@ -461,7 +478,7 @@ def _refitted_significance(G: np.ndarray, Hw: np.ndarray, M: int, windows: list[
         if energy == 0:
             continue
         keep = np.ones(G.shape[1], bool)
-        keep[[r, M + r]] = False
+        keep[groups[r]] = False
         er = np.abs(_projection_residual(G[:, keep], Hw)[win]) ** 2
         out[r] = np.sqrt(max(float(np.sum(er) - np.sum(e0[win])), 0.0) / energy)
     return out
@@ -503,6 +520,7 @@ def drop_insignificant(
     n_upper: int = 1,
     pseudo: np.ndarray | None = None,
     others: np.ndarray | None = None,
+    partners: list[list[int]] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Backward elimination of the insignificant modes (ghost and noise poles).
 
@@ -529,6 +547,15 @@ def drop_insignificant(
         Pseudo-poles (pruned next to the poles, :func:`prune_pseudo_poles`).
     others : ndarray, optional
         Poles that stay in both models, untested (residual poles).
+    partners : list of list of int, optional
+        For each mode, the modes (indices into ``poles``) it overlaps with: distinct roots of
+        the same model orders within each other's bandwidth (heavily damped close modes, see
+        :func:`fbslab.modal.picker.overlapping`). Such a mode shares its data with its
+        partners, so its own marginal share is small (a pair 1.2 % apart at 10 % damping:
+        0.007); it is kept when the group of it and its partners is significant and it carries
+        at least ``GROUP_SIGNIFICANCE_FLOOR`` of the threshold alone (without pseudo-poles).
+        Whether each is a mode is then for the evidence test (:mod:`fbslab.modal.evidence`,
+        in units of the noise).
 
     Returns
     -------
@@ -553,11 +580,43 @@ def drop_insignificant(
                            np.concatenate([others, pseudo])) if pseudo.size else s_n
         sig[idx], sig_p[idx] = s_n, s_p
         score = np.maximum(s_n / threshold, s_p / (PSEUDO_SIGNIFICANCE * threshold))
+        if partners is not None:
+            pos = {int(j): a for a, j in enumerate(idx)}
+            grouped = [a for a, j in enumerate(idx) if score[a] < 1
+                       and s_n[a] >= GROUP_SIGNIFICANCE_FLOOR * threshold
+                       and any(int(q) in pos for q in partners[j])]
+            if grouped:
+                groups = [[a] + [pos[int(q)] for q in partners[idx[a]] if int(q) in pos]
+                          for a in grouped]
+                g_n = significance(poles[idx], omega, Hw, quantity, lower, n_upper, others,
+                                   groups=groups)
+                g_p = significance(poles[idx], omega, Hw, quantity, lower, n_upper,
+                                   np.concatenate([others, pseudo]), groups=groups) \
+                    if pseudo.size else g_n
+                g_score = np.maximum(g_n / threshold, g_p / (PSEUDO_SIGNIFICANCE * threshold))
+                for a, gs in zip(grouped, g_score):
+                    if gs >= 1:
+                        score[a] = 1.0  # significant with its overlapping partners
         k = int(np.argmin(score))
         if score[k] >= 1:
             break
         keep[idx[k]] = False
     return keep, sig, sig_p
+
+
+#: The pole refinement stops when its Gauss-Newton step is shorter than this many standard
+#: errors of the poles (:func:`fbslab._lm.minimize`, statistical rule; Mahalanobis length over
+#: all the refined poles). On the 60 x 3 x 8000 benchmark file (``benchmarks/modal_fit.py``):
+#: 58 evaluations against 178 to the relative 1e-12 rule (152 for the former LM), every pole
+#: that ends as a mode within 0.055 of its standard errors of the 1e-12 optimum (two ghost
+#: poles, damping standard error 10 %, within 0.44: the quadratic model is poor there).
+STAT_TOL = 0.05
+#: Refinement passes at most: after each, the poles that ended on a bound of their search box
+#: are put back at their start and held, and the others refined again.
+MAX_PASSES = 4
+#: A pass (but the last) ends as soon as a pole has stayed on a bound for this many
+#: iterations: it will be held at its start anyway, and the others need not converge first.
+PINNED_ITERATIONS = 5
 
 
 def refine_poles(
@@ -570,10 +629,11 @@ def refine_poles(
     n_upper: int = 1,
     freq_window: float = 0.02,
     zeta_max: float = 0.5,
-    max_iter: int = 60,
+    max_iter: int = 100,
     xtol: float = 1e-12,
     ftol: float = 1e-12,
     fixed: np.ndarray | None = None,
+    stat_tol: float = STAT_TOL,
 ):
     """Output-error least-squares refinement of the poles (variable projection).
 
@@ -596,12 +656,15 @@ def refine_poles(
     zeta_max : float
         Bound on the damping ratios.
     max_iter : int
-        Levenberg-Marquardt iterations at most.
+        Levenberg-Marquardt iterations (trial evaluations) at most, per pass.
     xtol, ftol : float
         Stop when the largest relative pole change, or the relative cost decrease, of an
-        accepted step falls below these.
+        accepted step falls below these (what stops it on noise-free data).
     fixed : ndarray, shape (k,), optional
         Poles kept in the model (free residues) but not refined, e.g. :func:`pseudo_poles`.
+    stat_tol : float
+        Statistical stopping rule: stop when the Gauss-Newton step is shorter than
+        ``stat_tol`` standard errors of the poles (:func:`fbslab._lm.minimize`); 0 disables it.
 
     Returns
     -------
@@ -612,12 +675,20 @@ def refine_poles(
         of poles that ended on a bound of the search box) and ``reverted`` (the same poles:
         a pole on its bound is absorbing something the model lacks, e.g. a missed mode or a
         ghost next to it; it is put back at its start value and held there while the others
-        are refined again).
+        are refined again, up to ``MAX_PASSES`` passes, a pass ending as soon as a pole has
+        stayed ``PINNED_ITERATIONS`` iterations on a bound), ``passes`` (per pass: free
+        poles, evaluations, the stopping rule that ended it and the last Gauss-Newton step in
+        standard errors).
 
     Notes
     -----
-    Gauss-Newton normal equations with Kaufman's Jacobian, assembled without forming the
-    Jacobian: with ``D`` the derivatives of the basis columns of the free poles and ``E = (I -
+    Levenberg-Marquardt by :func:`fbslab._lm.minimize` over ``(log(-sigma), omega_d)`` of the
+    free poles (a damping is a scale parameter: a ghost pole growing its damping tenfold takes
+    a few steps instead of tens), projected steps in the search box, the statistical stopping
+    rule (``stat_tol``). Each evaluation factors only the free poles' columns against the
+    fixed part of the basis, factored once (:class:`_FixedSplit`). Gauss-Newton normal
+    equations with Kaufman's Jacobian (:func:`normal_equations`), assembled without forming
+    the Jacobian: with ``D`` the derivatives of the basis columns of the free poles and ``E = (I -
     Q Q^T) D``, ``J^T J[(t,k),(u,v)] = scale^2 sum_{g,h} (E^T E)[(t,k,g),(u,v,h)] C2[g,k,h,v]``
     with ``C2[g,k,h,v] = sum_c c_gkc c_hvc`` (the coefficient Gram matrix), O(m^2) work after
     ``E^T E`` whatever the number of FRF columns.
@@ -638,15 +709,21 @@ def refine_poles(
     cost0 = None
     reverted: list[int] = []
     at_bound: list[int] = []
-    for attempt in range(2):  # a second pass when poles ended on their bounds
+    passes: list[dict] = []
+    for attempt in range(MAX_PASSES):  # another pass when poles ended on their bounds
+        last = attempt == MAX_PASSES - 1
         idx = np.flatnonzero(free)
         held = (x_all[:m][~free] + 1j * x_all[m:][~free]) * scale
         sel = np.concatenate([idx, idx + m])
         x, res = _levenberg_marquardt(
             x_all[sel], lo_all[sel], hi_all[sel], np.concatenate([held, fixed]), omega, Yw,
-            quantity, lower, n_upper, scale, max_iter, xtol, ftol)
+            quantity, lower, n_upper, scale, max_iter, xtol, ftol, stat_tol,
+            pinned=None if last else PINNED_ITERATIONS)
         total["nfev"] += res["nfev"]
         total["iterations"] += res["iterations"]
+        passes.append({"poles": int(idx.size), "nfev": int(res["nfev"]),
+                       "stop": str(res.get("stop", res["status"])),
+                       "step_std": float(res.get("step_std", np.nan))})
         if cost0 is None:
             cost0 = res["cost_start"]
         lo, hi = lo_all[sel], hi_all[sel]
@@ -655,18 +732,16 @@ def refine_poles(
         x_all[sel] = x
         if attempt == 0:
             at_bound = k_edge
-        if not k_edge or attempt == 1:
-            if attempt == 1 and k_edge:  # still on a bound: keep the start value too
-                for k in k_edge:
-                    x_all[k], x_all[m + k] = poles.real[k] / scale, poles.imag[k] / scale
-                reverted = sorted(set(reverted) | set(k_edge))
-                if res["status"] == "converged":
-                    res["status"] = "converged (poles on bound reverted)"
+        if not k_edge:
             break
         for k in k_edge:  # revert to the start and hold
             x_all[k], x_all[m + k] = poles.real[k] / scale, poles.imag[k] / scale
             free[k] = False
-        reverted = list(k_edge)
+        reverted = sorted(set(reverted) | set(k_edge))
+        if last:  # still on a bound after the last pass: kept at the start value too
+            if res["status"] == "converged":
+                res["status"] = "converged (poles on bound reverted)"
+            break
         if not free.any():
             break
     out = (x_all[:m] + 1j * x_all[m:]) * scale
@@ -675,7 +750,7 @@ def refine_poles(
     return out, {"nfev": total["nfev"], "iterations": total["iterations"],
                  "cost_start": float(cost0 if cost0 is not None else cost_end),
                  "cost_end": cost_end, "status": res["status"], "at_bound": at_bound,
-                 "reverted": reverted}
+                 "reverted": reverted, "passes": passes}
 
 
 def _residual(lam: np.ndarray, omega, Yw, quantity, lower, n_upper, Yr=None):
@@ -689,85 +764,212 @@ def _residual(lam: np.ndarray, omega, Yw, quantity, lower, n_upper, Yr=None):
     return Yr - P @ c, c, Q
 
 
+def normal_equations(
+    lam: np.ndarray,
+    Cg: np.ndarray,
+    Q: np.ndarray,
+    r: np.ndarray,
+    omega: np.ndarray,
+    quantity: str,
+    scale: float,
+    col_var: np.ndarray | None = None,
+):
+    """Gauss-Newton normal equations of the variable-projection problem (Kaufman's Jacobian).
+
+    Parameters ``x = [sigma_0..sigma_{m-1}, omega_d0..omega_d,m-1] / scale`` of the ``m`` free
+    poles ``lam``; ``Cg``, ``Q``, ``r`` from the LSFD solution at the same poles (the other
+    poles and the residual terms of the basis held fixed). The Jacobian of the projected residual is
+    ``J = -(I - Q Q^T) D(c)`` with ``D(c)`` the derivative of the basis times the (fixed)
+    coefficients (Kaufman, BIT 15, 1975, eq. 3.2; for the covariance of the nonlinear
+    parameters it is exact: ``J^T J`` is the Schur complement of the full Gauss-Newton matrix
+    of (residues, poles) on the poles). Assembled without forming ``J``: with ``E = (I - Q
+    Q^T) D`` over the basis derivatives, ``J^T J[(t,k),(u,v)] = scale^2 sum_{g,h}
+    (E^T E)[(t,k,g),(u,v,h)] C2[g,k,h,v]``, ``C2[g,k,h,v] = sum_c c_gkc c_hvc``: O(m^2) work
+    after ``E^T E`` whatever the number of FRF columns.
+
+    Parameters
+    ----------
+    lam : ndarray, shape (m,)
+        Free poles (rad/s).
+    Cg : ndarray, shape (2, m, n_cols)
+        LSFD coefficients ``Re R``, ``Im R`` of the free poles.
+    Q : ndarray, shape (2 n_freq, p)
+        Orthonormal basis of the whole design (free and fixed columns).
+    r : ndarray, shape (2 n_freq, n_cols)
+        Residual ``[Re; Im]`` (weighted data units).
+    omega : ndarray, shape (n_freq,)
+    quantity : str
+    scale : float
+        Parameter scale (rad/s).
+    col_var : ndarray, shape (n_cols,), optional
+        Variance of each real residual of column c: also returns ``J^T S J`` with ``S`` the
+        diagonal of those variances (the middle of the sandwich covariance).
+
+    Returns
+    -------
+    JtJ : ndarray, shape (2 m, 2 m)
+    Jtr : ndarray, shape (2 m,)
+    JtSJ : ndarray, shape (2 m, 2 m)
+        Only when ``col_var`` is given.
+    """
+    m = lam.size
+    w = omega[:, None]
+    q = _q(omega, quantity)[:, None]
+    a2 = (1.0 / (1j * w - lam[None, :])) ** 2
+    b2 = (1.0 / (1j * w - np.conj(lam)[None, :])) ** 2
+    # derivatives of the basis columns (g1 = q (a + b), g2 = i q (a - b)): with u = q (a^2 +
+    # b^2), v = i q (a^2 - b^2), d g1 / d sigma = u, d g2 / d sigma = v, d g1 / d omega_d = v,
+    # d g2 / d omega_d = -u (Cauchy-Riemann): two distinct columns per pole, D2 = [u, v]
+    D2 = np.concatenate([q * (a2 + b2), 1j * q * (a2 - b2)], axis=1)  # (n_f, 2 [j] m)
+    D2 = np.concatenate([D2.real, D2.imag], axis=0)
+    # E^T E = D^T D - (Q^T D)^T (Q^T D) (Q orthonormal); explicit if it cancels badly
+    B = Q.T @ D2
+    DtD = D2.T @ D2
+    G2 = DtD - B.T @ B
+    if np.any(np.diag(G2) < 1e-6 * np.diag(DtD)):
+        E = D2 - Q @ B
+        G2 = E.T @ E
+    G2 = G2.reshape(2, m, 2, m).transpose(0, 2, 1, 3)  # (j, j', k, v)
+    jmap = np.array([[0, 1], [1, 0]])  # (t, g) -> j
+    smap = np.array([[1.0, 1.0], [1.0, -1.0]])  # (t, g) -> sign
+    G6 = (G2[jmap[:, :, None, None], jmap[None, None, :, :]]
+          * (smap[:, :, None, None] * smap[None, None, :, :])[..., None, None])  # t g u h k v
+    C2 = np.einsum("gkc,hvc->gkhv", Cg, Cg)
+    JtJ = scale**2 * np.einsum("tguhkv,gkhv->tkuv", G6, C2).reshape(2 * m, 2 * m)
+    # J^T r = -scale sum_{g,c} D_(t,k,g)^T r_c c_gkc: contract r with the coefficients
+    # first (2 m columns instead of n_c x 4 m products)
+    W = (r @ Cg.reshape(2 * m, -1).T).reshape(-1, 2, m)  # (2 n_f, g, k)
+    Z = np.einsum("njk,ngk->jgk", D2.reshape(-1, 2, m), W)
+    Jtr = -scale * np.einsum("tg,tgk->tk", smap, Z[jmap, np.arange(2)[None, :]]).reshape(2 * m)
+    if col_var is None:
+        return JtJ, Jtr
+    C2s = np.einsum("gkc,hvc,c->gkhv", Cg, Cg, np.asarray(col_var, float))
+    JtSJ = scale**2 * np.einsum("tguhkv,gkhv->tkuv", G6, C2s).reshape(2 * m, 2 * m)
+    return JtJ, Jtr, JtSJ
+
+
+class _FixedSplit:
+    """Variable-projection residual with the fixed part of the basis factored once.
+
+    The basis is ``[P_x, P_f]``: the columns of the free poles, and the fixed ones (fixed
+    poles, mass line, stiffness polynomial), column-scaled, real stacked. ``P_f = Q_f R_f``
+    and the projected data ``r_f = (I - Q_f Q_f^T) Y`` are computed once; each evaluation
+    orthogonalises only the free columns against ``Q_f`` (block classical Gram-Schmidt, twice:
+    "twice is enough", Giraud, Langou, Rozloznik & van den Eshof, Numer. Math. 101, 2005) and
+    factors them (:func:`fbslab.modal.varpro.orthonormal_factor`): ``X = (I - Q_f Q_f^T) P_x =
+    Q_x R_x``, ``r = r_f - Q_x Q_x^T r_f`` and, by the Frisch-Waugh-Lovell theorem, the
+    coefficients of the free columns ``R_x^-1 Q_x^T r_f`` are those of the joint
+    least-squares solution. ``[Q_x, Q_f]`` spans the same space as the factor of the whole
+    basis, so the residual is the same to round-off, at the cost of ``2 m`` columns instead
+    of ``2 m + p_f``.
+    """
+
+    def __init__(self, fixed, omega, Yw, quantity, lower, n_upper):
+        self.omega, self.quantity = omega, quantity
+        self.Yr = np.concatenate([Yw.real, Yw.imag], axis=0)
+        Gf = basis(fixed, omega, quantity, lower, n_upper)
+        Pf = np.concatenate([Gf.real, Gf.imag], axis=0)
+        if Pf.shape[1]:
+            sf = np.linalg.norm(Pf, axis=0)
+            sf[sf == 0] = 1.0
+            self.Qf = orthonormal_factor(Pf / sf)[0]
+            self.rf = self.Yr - self.Qf @ (self.Qf.T @ self.Yr)
+        else:
+            self.Qf = np.zeros((self.Yr.shape[0], 0))
+            self.rf = self.Yr
+        self.cache: dict[str, object] = {}
+
+    def __call__(self, x, scale):
+        key = x.tobytes()
+        if self.cache.get("key") == key:
+            return self.cache
+        m = x.size // 2
+        lam = (x[:m] + 1j * x[m:]) * scale
+        Gx = basis(lam, self.omega, self.quantity, False, 0)
+        Px = np.concatenate([Gx.real, Gx.imag], axis=0)
+        s = np.linalg.norm(Px, axis=0)
+        s[s == 0] = 1.0
+        X = Px / s
+        Qf = self.Qf
+        if Qf.shape[1]:
+            X -= Qf @ (Qf.T @ X)
+            X -= Qf @ (Qf.T @ X)
+        Qx, Rx, _ = orthonormal_factor(X)
+        b = Qx.T @ self.rf
+        r = self.rf - Qx @ b
+        cx = np.linalg.lstsq(Rx, b, rcond=None)[0] / s[:, None]
+        self.cache = {"key": key, "lam": lam, "Cg": np.stack([cx[:m], cx[m:]]),
+                      "Q": np.concatenate([Qx, Qf], axis=1), "r": r,
+                      "cost": 0.5 * float(np.sum(r * r))}
+        return self.cache
+
+
 def _levenberg_marquardt(x0, lo, hi, fixed, omega, Yw, quantity, lower, n_upper, scale,
-                         max_iter, xtol, ftol):
-    """LM over the free poles ``x = [sigma, omega_d] / scale`` (fixed poles in the basis)."""
+                         max_iter, xtol, ftol, stat_tol=STAT_TOL, pinned=None):
+    """LM over the free poles ``x = [sigma, omega_d] / scale`` (fixed poles in the basis),
+    searched as ``[log(-sigma / scale), omega_d / scale]``, by :func:`fbslab._lm.minimize`:
+    projected steps in the search box, Nielsen damping, and the
+    statistical stopping rule (the Gauss-Newton step shorter than ``stat_tol`` standard
+    errors of the poles, the noise variance from the residual with ``2 n_freq n_cols -
+    p n_cols - 2 m`` degrees of freedom); ``ftol`` / ``xtol`` still stop it on noise-free
+    data, where the standard errors are round-off. ``pinned``: end the search as soon as a
+    variable has stayed on a bound for that many iterations."""
     m = x0.size // 2
     M = m + fixed.size
-    n_c = Yw.shape[1]
-    q = _q(omega, quantity)[:, None]
-    w = omega[:, None]
-    cache: dict[str, object] = {}
-    Yr = np.concatenate([Yw.real, Yw.imag], axis=0)  # the data block, built once
+    ev = _FixedSplit(fixed, omega, Yw, quantity, lower, n_upper)
+    Yr = ev.Yr
 
     def evaluate(x):
-        key = x.tobytes()
-        if cache.get("key") != key:
-            lam = (x[:m] + 1j * x[m:]) * scale
-            r, c, Q = _residual(np.concatenate([lam, fixed]), omega, Yw, quantity, lower,
-                                n_upper, Yr)
-            cache.update(key=key, lam=lam, c=c, Q=Q, r=r)
-        return cache
+        return ev(x, scale)
 
-    def normal_equations(x):
-        ev = evaluate(x)
-        lam, c, Q, r = ev["lam"], ev["c"], ev["Q"], ev["r"]
-        a2 = (1.0 / (1j * w - lam[None, :])) ** 2
-        b2 = (1.0 / (1j * w - np.conj(lam)[None, :])) ** 2
-        # derivative basis, parameter t = 0 (sigma) / 1 (omega_d), function g = g1 / g2
-        dG = np.stack([np.stack([q * (a2 + b2), 1j * q * (a2 - b2)], axis=-1),     # sigma
-                       np.stack([1j * q * (a2 - b2), -q * (a2 + b2)], axis=-1)],   # omega_d
-                      axis=1)  # (n_f, 2 [t], m, 2 [g])
-        D = dG.reshape(omega.size, 4 * m)  # column index (t * m + k) * 2 + g
-        D = np.concatenate([D.real, D.imag], axis=0)
-        E = D - Q @ (Q.T @ D)
-        G6 = (E.T @ E).reshape(2, m, 2, 2, m, 2)
-        Cg = np.stack([c[:m], c[M:M + m]])  # (2 [g], m, n_c): Re R, Im R of the free poles
-        C2 = np.einsum("gkc,hvc->gkhv", Cg, Cg)
-        JtJ = scale**2 * np.einsum("tkguvh,gkhv->tkuv", G6, C2).reshape(2 * m, 2 * m)
-        # J^T r = -scale sum_{g,c} D_(t,k,g)^T r_c c_gkc: contract r with the coefficients
-        # first (2 m columns instead of n_c x 4 m products)
-        W = (r @ Cg.reshape(2 * m, n_c).T).reshape(-1, 2, m)  # (2 n_f, g, k)
-        Jtr = -scale * np.einsum("ntkg,ngk->tk", D.reshape(-1, 2, m, 2), W).reshape(2 * m)
-        return JtJ, Jtr
-
-    x = x0
-    r = evaluate(x)["r"]
-    cost0 = cost = 0.5 * float(np.sum(r * r))
-    status, nfev, iterations = "max_iter", 1, 0
+    cost0 = evaluate(x0)["cost"]
     if m == 0:
-        return x, {"nfev": nfev, "iterations": 0, "cost_start": cost0, "status": "converged"}
-    A, g = normal_equations(x)
-    mu = 1e-3
-    while iterations < max_iter:  # optimiser iterations (not frequency lines)
-        iterations += 1
-        detail(f"pole refinement: {m} poles, iteration {iterations}, {nfev} evaluations")
-        d = np.diag(A).copy()
-        d[d == 0] = 1.0
-        accepted = False
-        while not accepted and mu < 1e12:
-            dx = np.linalg.solve(A + mu * np.diag(d), -g)
-            xn = np.clip(x + dx, lo, hi)
-            rn = evaluate(xn)["r"]
-            nfev += 1
-            cn = 0.5 * float(np.sum(rn * rn))
-            if cn <= cost:
-                accepted = True
-                step = np.max(np.abs(xn - x) / (np.abs(x) + 1e-300))
-                gain = (cost - cn) / max(cost, 1e-300)
-                x, cost = xn, cn
-                mu = max(mu / 3.0, 1e-12)
-                if step < xtol or gain < ftol:
-                    status = "converged"
-                else:
-                    A, g = normal_equations(x)
-            else:
-                mu *= 4.0
-        if not accepted:
-            status = "no descent"
-        if status != "max_iter":
-            break
-    return x, {"nfev": nfev, "iterations": iterations, "cost_start": cost0, "status": status}
+        return x0, {"nfev": 1, "iterations": 0, "cost_start": cost0, "status": "converged"}
+    n_lin = 2 * M + 2 * bool(lower) + 2 * n_upper  # linear parameters per column
+    n_dof = Yr.size - n_lin * Yr.shape[1] - 2 * m
+
+    # the damping as log(-sigma): a pole's damping is a scale parameter (a ghost pole may
+    # have to grow it tenfold; in sigma the quadratic model only holds over a fraction of
+    # it), the frequency as omega_d; u = [log(-sigma / scale), omega_d / scale]
+    def to_x(u):
+        return np.concatenate([-np.exp(u[:m]), u[m:]])
+
+    def cost(U, active):
+        return np.array([evaluate(to_x(U[0]))["cost"]])
+
+    def normal(U, active):
+        x = to_x(U[0])
+        e = evaluate(x)
+        A, g = normal_equations(e["lam"], e["Cg"], e["Q"], e["r"], omega, quantity, scale)
+        t = np.concatenate([x[:m], np.ones(m)])  # d x / d u
+        return (A * np.outer(t, t))[None], (g * t)[None]
+
+    def progress(it, nfev):
+        detail(f"pole refinement: {m} poles, iteration {it}, {nfev} evaluations")
+
+    u0 = np.concatenate([np.log(-x0[:m]), x0[m:]])
+    ulo = np.concatenate([np.log(-hi[:m]), lo[m:]])
+    uhi = np.concatenate([np.log(-lo[:m]), hi[m:]])
+    count = np.zeros(u0.size, int)
+
+    def on_bound(U, accepted):
+        nonlocal count
+        count = np.where((U[0] <= ulo) | (U[0] >= uhi), count + 1, 0)
+        return np.array([pinned is not None and bool(np.any(count >= pinned))])
+
+    res = minimize(u0, cost, normal, lower=ulo, upper=uhi, n_dof=n_dof if n_dof > 0 else None,
+                   stat_tol=stat_tol, rtol=ftol, xtol=xtol, max_iter=max_iter,
+                   on_iteration=progress, stop=on_bound)
+    x = to_x(res.x)
+    # the box in x exactly (exp(log(.)) may round off the bound)
+    x = np.clip(x, lo, hi)
+    on_lo = res.x <= ulo
+    on_hi = res.x >= uhi
+    x[:m] = np.where(on_hi[:m], lo[:m], np.where(on_lo[:m], hi[:m], x[:m]))
+    status = {"statistical": "converged", "rtol": "converged", "xtol": "converged",
+              "stopped": "pole on bound"}.get(res.status, res.status)
+    return x, {"nfev": res.nfev, "iterations": res.iterations, "cost_start": cost0,
+               "status": status, "stop": res.status, "step_std": res.step_std}
 
 
 def synthesise(

@@ -94,6 +94,11 @@ def scale_shapes(
     return dofs, shapes
 
 
+def _finite_or_none(x: float) -> float | None:
+    """JSON value of a standard error: None (null) when it is NaN (not estimated/trusted)."""
+    return float(x) if np.isfinite(x) else None
+
+
 @dataclass(frozen=True, eq=False)
 class ModalModel:
     """A modal model fitted to a block of FRFs.
@@ -122,14 +127,20 @@ class ModalModel:
         holds no driving point.
     stabilisation : StabilisationResult or None
         The stabilisation analysis that picked the poles.
-    info : dict
-        Fit facts (orders, refinement, misfit, ...), JSON-serialisable.
+    info : FitInfo or dict
+        Fit facts (orders, refinement, misfit, ...): a :class:`fbslab.modal.fit.FitInfo` from
+        :func:`fbslab.modal.fit` (attributes; ``to_dict()`` for JSON), a dict otherwise.
     residual_poles : ndarray, shape (k,)
         Fixed pseudo-poles just outside the band (rad/s, Im > 0; see
         :func:`fbslab.modal.lsfd.pseudo_poles`): residual terms of the modes just outside the
         band, like ``lower_residual`` and ``upper_residual``; not modes.
     residual_residues : ndarray, shape (n_out, n_in, k)
         Their receptance residues (measured block).
+    pole_covariance : ndarray, shape (m, 2, 2), or None
+        Covariance of ``(Re lambda_r, Im lambda_r)`` in (rad/s)^2 from the output-error fit
+        (:func:`fbslab.modal.uncertainty.pole_uncertainty`; NaN for a mode that cannot be
+        trusted); None when not estimated (e.g. ``fit(..., refine=False)``). See
+        :attr:`natural_frequencies_std_hz` and :attr:`damping_ratios_std`.
     """
 
     poles: np.ndarray
@@ -143,9 +154,10 @@ class ModalModel:
     dofs: tuple[str, ...] = ()
     shapes: np.ndarray | None = None
     stabilisation: StabilisationResult | None = field(default=None, repr=False)
-    info: dict[str, Any] = field(default_factory=dict, repr=False)
+    info: Any = field(default_factory=dict, repr=False)  # FitInfo (fit) or dict
     residual_poles: np.ndarray = field(default_factory=lambda: np.zeros(0, complex))
     residual_residues: np.ndarray | None = None
+    pole_covariance: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         poles = np.asarray(self.poles, complex).ravel()
@@ -185,6 +197,13 @@ class ModalModel:
             if shapes.shape != (len(dofs), m):
                 raise ValidationError(f"shapes: shape {shapes.shape}, expected {(len(dofs), m)}")
             shapes.flags.writeable = False
+        cov = None
+        if self.pole_covariance is not None:
+            cov = np.array(self.pole_covariance, float)
+            if cov.shape != (m, 2, 2):
+                raise ValidationError(f"pole_covariance: shape {cov.shape}, expected {(m, 2, 2)}")
+            cov.flags.writeable = False
+        object.__setattr__(self, "pole_covariance", cov)
         for X in (poles, R, LR, UR, rp, RR):
             X.flags.writeable = False
         object.__setattr__(self, "residual_poles", rp)
@@ -205,9 +224,41 @@ class ModalModel:
         return int(self.poles.size)
 
     @property
-    def frequencies_hz(self) -> np.ndarray:
-        """Undamped natural frequencies ``|lambda_r| / 2 pi`` in Hz, shape (m,)."""
+    def natural_frequencies_hz(self) -> np.ndarray:
+        """Undamped natural frequencies ``|lambda_r| / 2 pi`` in Hz, shape (m,) (the name
+        :class:`fbslab.models.LumpedModel`'s modes use)."""
         return pole_frequency_hz(self.poles)
+
+    @property
+    def frequencies_hz(self) -> np.ndarray:
+        """Alias of :attr:`natural_frequencies_hz` (kept for existing callers)."""
+        return self.natural_frequencies_hz
+
+    @property
+    def modal_parameter_covariance(self) -> np.ndarray:
+        """Covariance of ``(f_n [Hz], zeta)`` of each mode, shape (m, 2, 2), propagated from
+        :attr:`pole_covariance` by the exact Jacobian (NaN when not estimated)."""
+        if self.pole_covariance is None:
+            return np.full((self.n_modes, 2, 2), np.nan)
+        from .uncertainty import modal_parameter_covariance
+
+        return modal_parameter_covariance(self.poles, self.pole_covariance)
+
+    @property
+    def natural_frequencies_std_hz(self) -> np.ndarray:
+        """Standard error of each natural frequency in Hz, shape (m,): first-order
+        output-error theory with the noise variance estimated from the residual
+        (:mod:`fbslab.modal.uncertainty`); NaN where the mode cannot be trusted or no
+        covariance was estimated."""
+        with np.errstate(invalid="ignore"):
+            return np.sqrt(self.modal_parameter_covariance[:, 0, 0])
+
+    @property
+    def damping_ratios_std(self) -> np.ndarray:
+        """Standard error of each damping ratio, shape (m,) (see
+        :attr:`natural_frequencies_std_hz`)."""
+        with np.errstate(invalid="ignore"):
+            return np.sqrt(self.modal_parameter_covariance[:, 1, 1])
 
     @property
     def damping_ratios(self) -> np.ndarray:
@@ -271,6 +322,8 @@ class ModalModel:
                 "frequency_hz": float(self.frequencies_hz[r]),
                 "damping_ratio": float(self.damping_ratios[r]),
                 "damped_frequency_hz": float(self.damped_frequencies_hz[r]),
+                "frequency_std_hz": float(self.natural_frequencies_std_hz[r]),
+                "damping_std": float(self.damping_ratios_std[r]),
                 "n_orders": None if c is None else c.n_orders,
                 "mean_mac": None if c is None else c.mean_mac,
             })
@@ -281,9 +334,12 @@ class ModalModel:
         return {
             "modes": [
                 {"frequency_hz": float(f), "damping_ratio": float(z),
-                 "damped_frequency_hz": float(fd), "pole": [float(p.real), float(p.imag)]}
-                for f, z, fd, p in zip(self.frequencies_hz, self.damping_ratios,
-                                       self.damped_frequencies_hz, self.poles)
+                 "damped_frequency_hz": float(fd), "pole": [float(p.real), float(p.imag)],
+                 "frequency_std_hz": _finite_or_none(fs), "damping_std": _finite_or_none(zs)}
+                for f, z, fd, p, fs, zs in zip(self.frequencies_hz, self.damping_ratios,
+                                               self.damped_frequencies_hz, self.poles,
+                                               self.natural_frequencies_std_hz,
+                                               self.damping_ratios_std)
             ],
             "band_hz": list(self.band),
             "quantity": self.quantity,
@@ -291,7 +347,7 @@ class ModalModel:
             "inputs": list(self.inputs),
             "shapes_scaled": self.shapes is not None,
             "residual_poles_hz": [float(x) for x in np.abs(self.residual_poles) / (2 * np.pi)],
-            **self.info,
+            **(self.info.to_dict() if hasattr(self.info, "to_dict") else self.info),
         }
 
     # ----------------------------------------------------------------- regeneration

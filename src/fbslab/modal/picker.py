@@ -54,9 +54,16 @@ CLUSTERED_STATUS = 2
 #: Fewest model orders a cluster must populate (whatever its first order).
 MIN_POPULATED = 3
 
-#: Two clusters closer than this fraction of the half-power half-width ``zeta |lambda|`` are
-#: one pole (a pair 0.5 % apart at 0.5 % damping is 1 half-width apart: kept apart).
+#: Two clusters closer than this fraction of the half-power half-width ``zeta |lambda|`` may
+#: be one pole (a pair 0.5 % apart at 0.5 % damping is 1 half-width apart: kept apart).
 COINCIDENT = 0.5
+#: Two clusters that hold poles of the same model orders are one pole only when the
+#: separation of their roots, order by order, is less than this multiple of its own scatter
+#: over the orders: the estimator then sees two roots as far apart as their noise (a repeated
+#: root). Two roots of one order that stay apart by many times that scatter are two modes,
+#: however wide their bandwidth: at 10 % damping a pair 1.2 % apart is 0.06 half-widths
+#: apart but 34 scatters (:func:`coincident`).
+COINCIDENT_SPREADS = 3.0
 #: Fraction of the evidence threshold applied at the (unrefined) LSCF poles of the clusters.
 PICKER_EVIDENCE_FACTOR = 0.5
 
@@ -181,6 +188,8 @@ class Cluster:
     significance: float = math.nan
     evidence: float = math.nan
     coincident: int = 0
+    partners: tuple[int, ...] = ()
+    merged: tuple[int, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -277,6 +286,34 @@ def _mac_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return np.where(den > 0, num / den, 0.0)
 
 
+def _split_by_rank(lf: np.ndarray, order: np.ndarray, mult: int) -> np.ndarray:
+    """Split the members of a cluster that holds ``mult`` poles in some orders.
+
+    In each order with ``mult`` members the poles are ranked by frequency (the k-th lowest
+    root of one order belongs to the k-th mode: roots of one order are distinct modes); the
+    members of the other orders join the rank whose median ``ln f`` is nearest. A pair 0.37 %
+    apart at 1 % damping, resolved by the pLSCF from order 50 on and seen as one pole below,
+    is then two clusters whose medians are the two modes (an average-linkage cut of the
+    members, whose distance scale is the 1 % ``cluster_freq``, chains the two through the
+    poles of the lower orders instead).
+
+    Returns
+    -------
+    ndarray of int, shape (k,)
+        Sub-cluster labels ``0 .. mult - 1``.
+    """
+    counts = np.bincount(order)
+    full = counts[order] == mult
+    sub = np.full(lf.size, -1)
+    for o in np.unique(order[full]):  # model orders (not lines)
+        k = np.flatnonzero(order == o)
+        sub[k[np.argsort(lf[k])]] = np.arange(mult)
+    med = np.array([np.median(lf[sub == j]) for j in range(mult)])
+    rest = sub < 0
+    sub[rest] = np.argmin(np.abs(lf[rest][:, None] - med[None, :]), axis=1)
+    return sub
+
+
 def _cluster(f: np.ndarray, z: np.ndarray, order: np.ndarray, vec: np.ndarray | None,
              opt: PickerOptions) -> np.ndarray:
     """Hierarchical clustering of stable poles (Reynders, Houbrechts, De Roeck 2012, sec. 3.2).
@@ -284,7 +321,8 @@ def _cluster(f: np.ndarray, z: np.ndarray, order: np.ndarray, vec: np.ndarray | 
     Distance ``sqrt((dln f / cluster_freq)^2 + (dln zeta / cluster_damping)^2) + (1 - MAC) /
     MAC_SCALE``, average linkage, cut at 1. A cluster that holds two poles of one order in
     several orders is a close pair the cut merged: it is split in as many sub-clusters as
-    its largest count per order (the poles of one order are distinct modes).
+    its largest count per order (the poles of one order are distinct modes), by frequency
+    rank within those orders (:func:`_split_by_rank`).
 
     Returns
     -------
@@ -312,14 +350,71 @@ def _cluster(f: np.ndarray, z: np.ndarray, order: np.ndarray, vec: np.ndarray | 
         counts = np.bincount(order[mem])
         mult = int(counts.max())
         if mult >= 2 and np.sum(counts >= 2) >= MIN_POPULATED and mem.size > mult:
-            sub = fcluster(linkage(squareform(D[np.ix_(mem, mem)], checks=False),
-                                   method="average"), t=mult, criterion="maxclust") - 1
+            sub = _split_by_rank(lf[mem], order[mem], mult)
             out[mem] = nxt + sub
             nxt += int(sub.max()) + 1
         else:
             out[mem] = nxt
             nxt += 1
     return out
+
+
+def coincident(c: dict[str, Any], d: dict[str, Any], orders_c: np.ndarray,
+               orders_d: np.ndarray, f_c: np.ndarray | None = None,
+               f_d: np.ndarray | None = None) -> str:
+    """Are two clusters (dicts of :class:`Cluster` fields) one pole, and of which kind?
+
+    Returns ``""`` (two poles), ``"split"`` (one mode whose poles the clustering cut in two:
+    the clusters populate disjoint model orders) or ``"repeated"`` (a repeated-root
+    candidate: both hold roots of the same orders, less than ``COINCIDENT_SPREADS`` times
+    the sum of their relative frequency spreads apart, i.e. the estimator's two roots are as
+    far apart as their own scatter over the orders). Either needs the two within
+    ``COINCIDENT`` half-power half-widths (in frequency alone for disjoint orders). Two roots
+    of one order that stay apart by many times their scatter are two modes, however heavily
+    damped.
+
+    ``orders_c``, ``orders_d``: model orders of the members; ``f_c``, ``f_d`` (optional):
+    their frequencies, in which case the test is paired over the shared orders: the
+    separation is the median over those orders of ``ln f_c - ln f_d`` and the spread its
+    robust scatter (1.4826 x the median absolute deviation). Measured ratios: 23-300 for the
+    pairs of the 30-mode network at 1 % noise (0.25 % and 0.37 % apart), 34 for the 10 %
+    damped pair, 1.1 for the 0.37 % pair at 5 % noise (its lower root wanders: merged).
+    """
+    zmax = max(c["damping_ratio"], d["damping_ratio"])
+    shared = np.intersect1d(orders_c, orders_d)
+    if shared.size == 0:
+        # frequencies only: the damping of the lower orders' estimate of a mode is biased
+        # (75.195 Hz at 2.2 % over orders 18-29 for the 1 % mode at 75.007 Hz, orders 49-68)
+        df = abs(c["frequency_hz"] / d["frequency_hz"] - 1)
+        return "split" if df < COINCIDENT * zmax else ""
+    if abs(c["pole"] - d["pole"]) >= COINCIDENT * zmax * abs(c["pole"]):
+        return ""
+    if f_c is not None and f_d is not None and shared.size >= 2:
+        # paired over the shared orders: the difference of the two roots of each order
+        # (a repeated root: differences of either sign or scattered as widely as they are
+        # large; two modes: a steady separation)
+        lc = np.array([np.mean(np.log(f_c[orders_c == o])) for o in shared])
+        ld = np.array([np.mean(np.log(f_d[orders_d == o])) for o in shared])
+        dd = lc - ld
+        df = abs(float(np.median(dd)))
+        spread = 1.4826 * float(np.median(np.abs(dd - np.median(dd))))
+    else:
+        df = abs(c["frequency_hz"] / d["frequency_hz"] - 1)
+        spread = c["freq_spread"] + d["freq_spread"]
+    return "repeated" if df <= COINCIDENT_SPREADS * max(spread, 1e-9) else ""
+
+
+def overlapping(c: dict[str, Any], d: dict[str, Any], orders_c: np.ndarray,
+                orders_d: np.ndarray) -> bool:
+    """Two distinct poles (not :func:`coincident`) that share their data: each within the
+    other's half-power half-width (``zeta |lambda|`` with the smaller damping ratio) and
+    roots of at least ``MIN_POPULATED`` common model orders (the estimator sees both at
+    once). Heavily damped close modes: their significance is tested together
+    (:func:`fbslab.modal.lsfd.drop_insignificant`), and each by its evidence. (A broad noise
+    pole next to a lightly damped mode is not within the mode's half-width.)"""
+    zmin = min(c["damping_ratio"], d["damping_ratio"])
+    return bool(abs(c["pole"] - d["pole"]) < zmin * abs(c["pole"])
+                and np.intersect1d(orders_c, orders_d).size >= MIN_POPULATED)
 
 
 def pick_poles(
@@ -428,8 +523,10 @@ def pick_poles(
                                    None if vec is None else vec[stable], opt)
     min_orders = opt.resolved_min_orders(lscf.max_order)
     clusters = []
+    members: dict[int, np.ndarray] = {}  # candidates (indices) of each cluster
     for cid in np.unique(cluster[cluster >= 0]):
         mem = np.flatnonzero(cluster == cid)
+        members[int(cid)] = mem
         p = np.median(pole[mem].real) + 1j * np.median(pole[mem].imag)
         orders = np.unique(order[mem])
         need = opt.needed_orders(int(orders[0]), lscf.max_order)
@@ -446,6 +543,33 @@ def pick_poles(
                                   f"(of orders {orders[0]}-{lscf.max_order})"),
         ))
     accepted = [c for c in clusters if c["accepted"]]
+    # coincident clusters (a repeated root seen by orthogonal participation vectors, or a
+    # mode whose poles split into two clusters): one pole; the residues of the pole carry
+    # the multiplicity (fbslab.modal.fit.split_repeated)
+    # (the best-populated cluster first; it takes over the orders of those it absorbs,
+    # so that one pole never absorbs two clusters that are two roots of the same orders)
+    for c in sorted(accepted, key=lambda c: (-c["n_orders"], c["freq_spread"])):
+        if not c["accepted"]:
+            continue
+        for d in accepted:
+            if d is c or not d["accepted"]:
+                continue
+            mc, md_ = members[c["id"]], members[d["id"]]
+            kind = coincident(c, d, order[mc], order[md_], f[mc], f[md_])
+            if not kind:
+                continue
+            members[c["id"]] = np.concatenate([mc, md_])
+            d["accepted"] = False
+            if kind == "repeated":  # only these may be repeated roots (fit.multiplicity)
+                c["coincident"] = c.get("coincident", 0) + 1
+                c["merged"] = tuple(c.get("merged", ())) + (int(d["id"]),)
+                d["reason"] = (f"coincides with the pole at {c['frequency_hz']:.6g} Hz "
+                               "(two roots of the same orders within their scatter): one "
+                               "pole, its multiplicity read from the residues")
+            else:
+                d["reason"] = (f"the same mode as the pole at {c['frequency_hz']:.6g} Hz "
+                               "(within a fraction of its bandwidth, other model orders)")
+    accepted = [c for c in accepted if c["accepted"]]
     if accepted and opt.evidence_alpha is not None:
         # noise poles: no evidence in the data (likelihood-ratio test, fbslab.modal.evidence);
         # at the LSCF poles, half the threshold (the refined poles are tested again in full)
@@ -461,31 +585,21 @@ def pick_poles(
                 c["reason"] = (f"no evidence in the data: {e_r:.3g} < {thr:.3g} noise "
                                "variances (likelihood-ratio test): a noise pole")
         accepted = [c for c in accepted if c["accepted"]]
-        # coincident clusters (a repeated root seen by orthogonal participation vectors, or a
-        # mode whose poles split into two clusters): one pole; the residues of the pole carry
-        # the multiplicity (fbslab.modal.fit.split_repeated)
-        for c in sorted(accepted, key=lambda c: -c["evidence"]):
-            if not c["accepted"]:
-                continue
-            for d in accepted:
-                if d is c or not d["accepted"]:
-                    continue
-                zmax = max(c["damping_ratio"], d["damping_ratio"])
-                if abs(c["pole"] - d["pole"]) < COINCIDENT * zmax * abs(c["pole"]):
-                    c["coincident"] = c.get("coincident", 0) + 1
-                    d["accepted"] = False
-                    d["reason"] = (f"coincides with the pole at {c['frequency_hz']:.6g} Hz "
-                                   "(within a fraction of its bandwidth): one pole, its "
-                                   "multiplicity read from the residues")
-        accepted = [c for c in accepted if c["accepted"]]
     if accepted and opt.min_significance is not None:
         # ghost poles (a pole nearly cancelled by a zero, e.g. a subsystem pole left in a
         # coupled prediction by the error of the fitted subsystem models) are stable but
         # carry almost nothing of the data: see fbslab.modal.lsfd.significance
         lam = np.array([c["pole"] for c in accepted])
         nu = n_upper if n_upper_significance is None else n_upper_significance
+        partners = [[j for j, d in enumerate(accepted) if d is not c
+                     and overlapping(c, d, order[members[c["id"]]],
+                                     order[members[d["id"]]])]
+                    for c in accepted]
+        for c, pa in zip(accepted, partners):
+            c["partners"] = tuple(int(accepted[j]["id"]) for j in pa)
         kept, sig, sig_p = drop_insignificant(lam, 2 * np.pi * search_freq, search_H,
-                                              opt.min_significance, quantity, lower, nu, pseudo)
+                                              opt.min_significance, quantity, lower, nu, pseudo,
+                                              partners=partners)
         for c, s_r, s_p, ok in zip(accepted, sig, sig_p, kept):
             c["significance"] = float(s_r)
             if not ok:

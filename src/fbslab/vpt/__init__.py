@@ -5,7 +5,9 @@ hammer impacts, as on a real bench (issue 13).
 * :mod:`.bench` -- the bench's errors (noise, geometry, sensor mass, local flexibility);
 * :mod:`.transform` -- the weighted reduction, consistency indicators, sensor-mass decoupling;
 * :mod:`.measure` -- :func:`measure_interface`, the drop-in for :func:`fbslab.virtual.measure`;
-* :mod:`.setup` -- the parameters of ``data/vpt.toml``.
+* :mod:`.setup` -- the parameters of ``data/vpt.toml``;
+* :mod:`.budget` -- the error budget and the geometric uncertainty of the joint, cheap enough
+  for ``fbslab run``.
 """
 
 from .bench import SOURCES, BenchErrors, bench_model, perturb_layout

@@ -126,7 +126,8 @@ def _noise_level(errors: BenchErrors) -> float:
 
 
 def _reconstruct(H: np.ndarray, f: np.ndarray, hubs: Sequence[Hub], layouts: Sequence[Layout],
-                 nd_o: int, nd_i: int, var: np.ndarray | None, level: float, decoupled: bool):
+                 nd_o: int, nd_i: int, var: np.ndarray | None, level: float, decoupled: bool,
+                 with_consistency: bool = True):
     """Steps 4-6 on raw data H (rows: channels per hub, then nd_o direct outputs; columns:
     impacts per hub, then nd_i direct inputs). Returns (Y_vp, consistency, reductions,
     thresholds); Y_vp rows/columns: the hub DOFs (3 per hub), then the direct ones."""
@@ -150,7 +151,7 @@ def _reconstruct(H: np.ndarray, f: np.ndarray, hubs: Sequence[Hub], layouts: Seq
         Tu[3 * hk:3 * hk + 3, r0:r0 + n_ch] = red_u.T
         Tf[3 * hk:3 * hk + 3, c0:c0 + n_im] = red_f.T
         # consistency: sensor rows x every column; every row x impact columns
-        cons[h.name] = {
+        cons[h.name] = {} if not with_consistency else {
             "sensor": consistency(H[:, r0:r0 + n_ch, :], red_u.F, f, lay.channel_labels(h),
                                   kind="sensor",
                                   variance=None if var is None else var[:, r0:r0 + n_ch, :]),
@@ -184,7 +185,7 @@ def _reconstruct(H: np.ndarray, f: np.ndarray, hubs: Sequence[Hub], layouts: Seq
 
 def reconstruct(raw: FRF, hubs: Sequence[Hub], layouts: Sequence[Layout], *,
                 variance: np.ndarray | None = None, noise_level: float = 0.0,
-                decouple_sensor_mass: bool = False) -> VPTResult:
+                decouple_sensor_mass: bool = False, consistency: bool = True) -> VPTResult:
     """The virtual point transformation of measured channel/impact FRFs (steps 4-6 above).
 
     Parameters
@@ -201,6 +202,9 @@ def reconstruct(raw: FRF, hubs: Sequence[Hub], layouts: Sequence[Layout], *,
         Relative noise level (the ``eps`` threshold).
     decouple_sensor_mass : bool
         Remove the layouts' sensor masses from the result.
+    consistency : bool
+        Compute the consistency indicators (False: ``consistency`` holds empty tables, e.g.
+        for the many re-reductions of :func:`fbslab.vpt.budget.geometric_spread`).
 
     Returns
     -------
@@ -219,7 +223,7 @@ def reconstruct(raw: FRF, hubs: Sequence[Hub], layouts: Sequence[Layout], *,
     direct_in = list(raw.inputs[len(im):])
     Yvp, cons, reds, thr = _reconstruct(raw.data, raw.freq, hubs, layouts, len(direct_out),
                                         len(direct_in), variance, noise_level,
-                                        decouple_sensor_mass)
+                                        decouple_sensor_mass, consistency)
     hub_dofs = [d for h in hubs for d in h.dofs]
     frf = FRF(raw.freq, Yvp, hub_dofs + direct_out, hub_dofs + direct_in, "receptance",
               {"source": "virtual point transformation", "from": raw.provenance,

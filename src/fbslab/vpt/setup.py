@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -34,6 +34,9 @@ class VPTSetup:
     decouple_sensor_mass : bool
     source : str
         Where the parameters came from.
+    benches : dict of str to BenchErrors
+        Other named benches of the file (``[benches.NAME]``: overrides of ``[errors]``), e.g.
+        ``"issue"``, the issue's 0.5 mm / 1 deg bench; compared in the error budget.
     """
 
     hubs: dict[str, Hub]
@@ -41,6 +44,7 @@ class VPTSetup:
     errors: BenchErrors
     decouple_sensor_mass: bool
     source: str
+    benches: dict[str, BenchErrors] = field(default_factory=dict)
 
 
 def errors_from_table(t: Mapping[str, Any], source: str = "[errors]") -> BenchErrors:
@@ -108,8 +112,14 @@ def load_setup(path: str | Path | None = None,
         et = {**cfg.get("errors", {}), **dict(errors or {})}
         decouple = bool(et.get("decouple_sensor_mass", True))
         errors = errors_from_table(et, f"{source} [errors]")
+        benches = {}
+        for name, tb in cfg.get("benches", {}).items():
+            if not isinstance(tb, Mapping):
+                raise ConfigError(f"{source}: [benches.{name}] must be a table")
+            benches[name] = errors_from_table({**cfg.get("errors", {}), **tb},
+                                              f"{source} [benches.{name}]")
     except KeyError as exc:
         raise ConfigError(f"{source}: missing {exc.args[0]!r}") from None
     except ValidationError as exc:
         raise ConfigError(f"{source}: {exc}") from None
-    return VPTSetup(hubs, layouts, errors, decouple, source)
+    return VPTSetup(hubs, layouts, errors, decouple, source, benches)
