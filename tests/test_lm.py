@@ -149,3 +149,31 @@ def test_stop_callback_ends_a_group():
     assert res.status[0] == "stopped" and 0 < res.x[0, 0] < 1 - 1e-3
     assert res.status[1] in ("rtol", "xtol")
     np.testing.assert_allclose(res.x[1], 1.0, atol=1e-7)
+
+
+def test_step_atol_stops_on_a_tiny_proposed_step_without_evaluating_it():
+    """At the optimum of a linear least-squares problem the next step is ~0: with
+    ``step_atol`` the group ends "xtol" at once instead of climbing the damping."""
+    A = np.array([[2.0, 0.0], [0.0, 3.0]])
+    b = np.array([1.0, -2.0])
+    x_opt = np.linalg.solve(A, b)
+    calls = []
+
+    def evaluate(x, active):
+        calls.append(x.copy())
+        r = x @ A.T - b
+        return 0.5 * np.sum(r * r, axis=1)
+
+    def normal_equations(x, active):
+        r = x @ A.T - b
+        return np.broadcast_to(A.T @ A, (x.shape[0], 2, 2)).copy(), r @ A
+
+    x0 = x_opt + np.array([1e-13, -1e-13])  # Gauss-Newton step ~1e-13, gradient nonzero
+    res = minimize(x0, evaluate, normal_equations, step_atol=1e-10, rtol=0.0, xtol=0.0)
+    assert res.status == "xtol" and res.nfev == 1 == len(calls)  # only the start evaluated
+    np.testing.assert_array_equal(res.x, x0)
+    # a step above step_atol is taken: from 1e-3 away the optimum is reached (one GN step)
+    res = minimize(x_opt + 1e-3, evaluate, normal_equations, step_atol=1e-10, rtol=0.0,
+                   xtol=0.0, mu0=1e-12)
+    assert res.status == "xtol" and res.nfev >= 2
+    np.testing.assert_allclose(res.x, x_opt, rtol=0, atol=1e-9)

@@ -27,7 +27,8 @@ Stopping, per group, whichever comes first:
   relative cost rule ``rtol`` would chase round-off instead);
 * ``rtol`` / ``atol``: an accepted step gained less than ``rtol cost + atol``;
 * ``xtol``: an accepted step moved no variable by more than ``xtol (|x| + x_scale)`` (or,
-  ``xatol``, by more than that absolute amount);
+  ``xatol``, by more than that absolute amount); ``step_atol``: the *proposed* step (before
+  its evaluation) moves no variable by more than that absolute amount;
 * no descent: the damping exceeded ``MU_MAX`` without a cost decrease;
 * ``max_iter`` iterations (one trial evaluation of every active group each).
 
@@ -113,6 +114,7 @@ def minimize(
     xtol: float = 1e-12,
     x_scale: np.ndarray | float = 0.0,
     xatol: float = 0.0,
+    step_atol: float = 0.0,
     max_iter: int = 100,
     mu0: float = 1e-3,
     diag_floor: float = 1e-10,
@@ -144,6 +146,11 @@ def minimize(
         Classical stopping tolerances (see the module docstring).
     xatol : float
         Also stop when an accepted step moved no variable by more than ``xatol`` (absolute).
+    step_atol : float
+        Stop, before evaluating it, when the proposed step (after bounds and the step cap)
+        moves no variable by more than ``step_atol`` (absolute; status ``"xtol"``): at the
+        optimum round-off makes the gain of a tiny step <= 0, and without this rule the
+        group would climb the damping to ``MU_MAX`` and end as "no descent".
     max_iter : int
     mu0 : float
         Initial damping relative to the scaled diagonal.
@@ -210,6 +217,14 @@ def minimize(
         xn = np.clip(x + d, lo, hi)
         d = np.where(active[:, None], xn - x, 0.0)
         xn = x + d
+        if step_atol > 0:
+            tiny = active & (np.max(np.abs(d), axis=1) <= step_atol)
+            status[tiny] = "xtol"
+            active &= ~tiny
+            d[tiny] = 0.0
+            xn = x + d
+            if not active.any():
+                break
         pred = -(np.sum(g * d, axis=1) + 0.5 * np.einsum("gi,gij,gj->g", d, A, d))
         cn = np.asarray(evaluate(xn, active), float).reshape(G)
         nfev += 1

@@ -434,7 +434,8 @@ class _Problem:
         cb = _Outer(self, x0, fixed)
         res = _lm.minimize(u, cb.evaluate, cb.normal_equations, lower=lower, upper=upper,
                            max_step=MAX_LOG_STEP, rtol=rtol, atol=0.5 * atol, xtol=0.0,
-                           xatol=1e-9, max_iter=iters, mu0=1e-3, diag_floor=1e-10)
+                           xatol=1e-9, step_atol=1e-9, max_iter=iters, mu0=1e-3,
+                           diag_floor=1e-10)
         u = np.asarray(res.x, float).reshape(G, P)
         x = cb.finish(u)
         S, _, cost, _ = self.schur(x, u)
