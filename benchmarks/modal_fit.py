@@ -121,9 +121,8 @@ def speed() -> None:
         print(f"{name:<22}{order:>6}{t_f:>8.1f}s{a[0]:>8}{a[1]:>5}{a[2]:>9.1e}{a[3]:>9.1e}"
               f" | {t_s:>7.1f}s{b[0]:>8}{b[2]:>9.1e}{b[3]:>9.1e}", flush=True)
         ref = (mm.info.refinement or {})
-        nan = np.full(mm.n_modes, np.nan)  # (no standard errors before h1-refine)
-        fs = getattr(mm, "natural_frequencies_std_hz", nan) / mm.frequencies_hz
-        zs = getattr(mm, "damping_ratios_std", nan) / mm.damping_ratios
+        fs = mm.natural_frequencies_std_hz / mm.natural_frequencies_hz  # NaN: not trusted
+        zs = mm.damping_ratios_std / mm.damping_ratios
         print(f"{'':<22}refinement: {ref.get('nfev')} evaluations, passes "
               f"{[(p['nfev'], p['stop']) for p in ref.get('passes', [])]}; median relative "
               f"std: f {np.nanmedian(fs) if np.isfinite(fs).any() else np.nan:.1e}, zeta "
@@ -233,7 +232,7 @@ if __name__ == "__main__":
         _lsfd.orthonormal_factor = lambda P: (*np.linalg.qr(P), "householder")
     if "--accept" in sys.argv:
         accept()
-    elif "--coverage" in sys.argv:  # standard errors of the poles (h1-refine)
+    elif "--coverage" in sys.argv:  # coverage of the fitted poles' standard errors
         coverage()
     else:
         speed()

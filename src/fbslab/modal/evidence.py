@@ -92,7 +92,7 @@ def evidence(
     P = np.concatenate([G.real, G.imag], axis=0)
     sc = np.linalg.norm(P, axis=0)
     sc[sc == 0] = 1.0
-    Q, R, _ = orthonormal_factor(P / sc)  # CholeskyQR2 (Householder fallback; h1-refine)
+    Q, R, _ = orthonormal_factor(P / sc)  # CholeskyQR2 (Householder fallback)
     rhs = np.concatenate([Hw.real, Hw.imag], axis=0)
     z = Q.T @ rhs
     e = rhs - Q @ z

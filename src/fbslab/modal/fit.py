@@ -726,7 +726,7 @@ def _fit_once(
         band=(lo, hi), quantity=frf.quantity, dofs=dofs, shapes=shapes, stabilisation=stab,
         info=info, residual_poles=fixed,
         residual_residues=R_all[:, m:].reshape(n_out, n_in, fixed.size),
-        # standard errors of the poles (fbslab.modal.uncertainty; h1-refine)
+        # standard errors of the poles (fbslab.modal.uncertainty)
         pole_covariance=pole_uncertainty(poles, fixed, omega, H2d, 1.0 / rms, frf.quantity,
                                          lower_residual, n_upper).covariance if refine else None,
     )

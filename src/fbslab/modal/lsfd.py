@@ -446,7 +446,7 @@ def _downdated_significance(G: np.ndarray, Hw: np.ndarray, groups: list[list[int
     P = np.concatenate([G.real, G.imag], axis=0)
     sc = np.linalg.norm(P, axis=0)
     sc[sc == 0] = 1.0
-    Q, R, _ = orthonormal_factor(P / sc)  # CholeskyQR2 (Householder fallback; h1-refine)
+    Q, R, _ = orthonormal_factor(P / sc)  # CholeskyQR2 (Householder fallback)
     sv = np.linalg.svd(R, compute_uv=False)
     if not sv[-1] > sv[0] / SIGNIFICANCE_DOWNDATE_COND:
         return None
