@@ -99,27 +99,29 @@ def speed() -> None:
         warnings.simplefilter("ignore")
         from sdypy import EMA  # noqa: F401 - imported before any timing (3-5 s, matplotlib):
         # fbslab's fit calls sdypy-EMA's get_constants, so the first fit paid for it before
-    print(f"modal fit speed, OMP_NUM_THREADS={os.environ['OMP_NUM_THREADS']}, 1 % noise, one run")
-    print(f"{'case':<22}{'order':>6}{'fbslab':>9}{'modes':>8}{'spur':>5}{'f err':>9}{'z err':>9}"
-          f" | {'sdypy':>8}{'modes':>8}{'f err':>9}{'z err':>9}")
+    print(f"modal fit speed, OMP_NUM_THREADS={os.environ['OMP_NUM_THREADS']}, 1 % noise, one run;"
+          " times: wall / CPU (process_time) in s")
+    print(f"{'case':<22}{'order':>6}{'fbslab':>12}{'modes':>8}{'spur':>5}{'f err':>9}"
+          f"{'z err':>9} | {'sdypy':>11}{'modes':>8}{'f err':>9}{'z err':>9}")
     for name, m, freq, outs, ins, q in cases:
         frf = measure(m, freq, outs, ins, noise=RelativeRMSNoise(0.01), seed=1, quantity=q)
         md = m.modes()
         sel = md.natural_frequencies_hz < freq[-1]
         fn, zt = md.natural_frequencies_hz[sel], md.damping_ratios[sel]
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             mm = fit(frf)
-        t_f = time.perf_counter() - t
+        t_f, c_f = time.perf_counter() - t, time.process_time() - c
         order = int(mm.info.max_order)
         a = score(mm.frequencies_hz, mm.damping_ratios, fn, zt)
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         bf, bz = sdypy_fit(frf, order, fn)
-        t_s = time.perf_counter() - t
+        t_s, c_s = time.perf_counter() - t, time.process_time() - c
         b = score(bf, bz, fn, zt)
-        print(f"{name:<22}{order:>6}{t_f:>8.1f}s{a[0]:>8}{a[1]:>5}{a[2]:>9.1e}{a[3]:>9.1e}"
-              f" | {t_s:>7.1f}s{b[0]:>8}{b[2]:>9.1e}{b[3]:>9.1e}", flush=True)
+        print(f"{name:<22}{order:>6}{t_f:>6.1f}/{c_f:<5.1f}{a[0]:>8}{a[1]:>5}{a[2]:>9.1e}"
+              f"{a[3]:>9.1e} | {t_s:>5.1f}/{c_s:<5.1f}{b[0]:>8}{b[2]:>9.1e}{b[3]:>9.1e}",
+              flush=True)
         ref = (mm.info.refinement or {})
         fs = mm.natural_frequencies_std_hz / mm.natural_frequencies_hz  # NaN: not trusted
         zs = mm.damping_ratios_std / mm.damping_ratios
@@ -181,10 +183,12 @@ def accept() -> None:
         ("pairs 0.5 %, 1 ref, 1 %", tw, f_tw, ["L.x1"], 0.01),
         ("pairs 0.5 %, 2 refs, 5 %", tw, f_tw, ["L.x1", "R.x1"], 0.05),
         ("zeta 10 %, 2 refs, 1 %", heavy, None, [heavy.labels[0], heavy.labels[5]], 0.01),
+        ("zeta 10 %, 2 refs, 1 %, arc", heavy, None, [heavy.labels[0], heavy.labels[5]], 0.01,
+         "arc"),  # the bilinear pLSCF (fbslab.modal.arc): not forced real at the band edge
         ("30 modes, 3 refs, 1 %", dense, None, [dense.labels[k] for k in (0, 10, 20)], 0.01),
         ("30 modes, 3 refs, 5 %", dense, None, [dense.labels[k] for k in (0, 10, 20)], 0.05),
     ]
-    for name, m, freq, ins, level in cases:
+    for name, m, freq, ins, level, *est in cases:
         if freq is None:
             fmax = 1.1 * m.modes().natural_frequencies_hz.max()
             freq = (fmax / 4000) * np.arange(1, 4001)
@@ -195,7 +199,7 @@ def accept() -> None:
         t = time.perf_counter()
         with warnings.catch_warnings(record=True) as w:
             warnings.simplefilter("always")
-            mm = fit(frf)
+            mm = fit(frf, estimator=est[0] if est else "auto")
         t = time.perf_counter() - t
         strong = snr >= 10
         a = score(mm.frequencies_hz, mm.damping_ratios, fn[strong], zt[strong])

@@ -117,10 +117,21 @@ def test_own_lsfd_agrees_with_sdypy_get_constants(net, noisy_fit):
     ``upper``) and ``get_constants`` masks ``[lower_ind, upper_ind)`` (drops ``f_upper``).
     With the sacrificial lines, sdypy's LSFD uses exactly the band: it matches our own LSFD
     over all band lines to round-off, on noisy data where one line more or less shows."""
+    import importlib
+
     from sdypy import EMA
 
+    fit_module = importlib.import_module("fbslab.modal.fit")  # (fbslab.modal.fit: the function)
     frf, mm = noisy_fit
-    assert mm.info.lsfd_sdypy_vs_own < 1e-9
+    assert mm.info.lsfd_sdypy_vs_own is None  # the cross-check is off by default
+    try:  # the residues of the fit against sdypy-EMA's get_constants, on request
+        fit_module.SDYPY_LSFD_CHECK = True
+        mc = fit(frf)
+    finally:
+        fit_module.SDYPY_LSFD_CHECK = False
+    assert mc.info.lsfd_sdypy_vs_own < 1e-9
+    np.testing.assert_array_equal(mc.poles, mm.poles)
+    np.testing.assert_array_equal(mc.residues, mm.residues)
     f = FREQ[:200]
     H = frf.data[:200].reshape(200, -1)
     m = EMA.Model(H.T, f, lower=f[0], upper=f[-1], pol_order_high=2, frf_form="receptance")

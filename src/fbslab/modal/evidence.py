@@ -54,6 +54,26 @@ def noise_variance(e: np.ndarray, n_params: int) -> np.ndarray:
     return np.median(np.abs(e) ** 2, axis=0) / np.log(2.0) / shrink
 
 
+#: Largest condition number of the column-scaled design for which :func:`evidence` factors
+#: its Gram matrix (``R = chol(P^T P)``: ``eps GRAM_COND_MAX^2 = 2e-8`` relative error in
+#: ``R``, far below what the test resolves); beyond it the orthonormal factor is used.
+GRAM_COND_MAX = 1e4
+
+
+def _gram_factor(Ns: np.ndarray) -> np.ndarray | None:
+    """Upper Cholesky factor ``R`` of a scaled Gram matrix ``Ns = R^T R`` when ``cond(R) <=
+    GRAM_COND_MAX``, else None (Fukaya et al. 2014's first CholeskyQR pass, without the
+    second: its ``O(eps cond^2)`` error is negligible there)."""
+    try:
+        L = np.linalg.cholesky(Ns)
+    except np.linalg.LinAlgError:
+        return None
+    sv = np.linalg.svd(L, compute_uv=False)
+    if not (sv[-1] > 0 and sv[0] / sv[-1] <= GRAM_COND_MAX):
+        return None
+    return np.ascontiguousarray(L.T)
+
+
 def evidence(
     poles: np.ndarray,
     omega: np.ndarray,
@@ -90,12 +110,27 @@ def evidence(
     G = basis(np.concatenate([poles, fixed]), omega, quantity, lower, n_upper)
     n = Hw.shape[0]
     P = np.concatenate([G.real, G.imag], axis=0)
-    sc = np.linalg.norm(P, axis=0)
-    sc[sc == 0] = 1.0
-    Q, R, _ = orthonormal_factor(P / sc)  # CholeskyQR2 (Householder fallback)
     rhs = np.concatenate([Hw.real, Hw.imag], axis=0)
-    z = Q.T @ rhs
-    e = rhs - Q @ z
+    N = P.T @ P
+    sc = np.sqrt(np.diag(N))
+    sc[sc == 0] = 1.0
+    R = _gram_factor(N / sc[:, None] / sc[None, :])
+    if R is not None:
+        # well conditioned: z = Q^T y = R^-T (P/sc)^T y and the residual y - (P/sc) R^-1 z
+        # from the Gram matrix, a third of the work of the orthonormal factor
+        # + one step of iterative refinement: the residual is small against the data (high
+        # SNR), and its error, O(eps cond^2 ||y||) after the normal equations, is O(eps cond
+        # ||y||) after one correction (Bjorck, *Numerical Methods for Least Squares Problems*,
+        # 1996, sec. 2.9)
+        z = sla.solve_triangular(R, (P.T @ rhs) / sc[:, None], trans="T", lower=False)
+        e = rhs - P @ (sla.solve_triangular(R, z, lower=False) / sc[:, None])
+        dz = sla.solve_triangular(R, (P.T @ e) / sc[:, None], trans="T", lower=False)
+        z += dz
+        e -= P @ (sla.solve_triangular(R, dz, lower=False) / sc[:, None])
+    else:
+        Q, R, _ = orthonormal_factor(P / sc)  # CholeskyQR2 (Householder fallback)
+        z = Q.T @ rhs
+        e = rhs - Q @ z
     sigma2 = noise_variance(e[:n] + 1j * e[n:], P.shape[1])
     sigma2 = np.where(sigma2 > 0, sigma2, np.finfo(float).tiny)
     E = np.zeros(m)
@@ -175,14 +210,19 @@ def drop_unevident(
     thr = factor * evidence_threshold(omega.size, Hw.shape[1], alpha)
     keep = np.ones(poles.size, bool)
     E = np.full(poles.size, np.nan)
+    e_all = None
     if poles.size > 1:
         # first the poles that explain nothing even alone (noise poles), all at once
-        _, s2 = evidence(poles, omega, Hw, quantity, lower, n_upper, fixed)
+        e_all, s2 = evidence(poles, omega, Hw, quantity, lower, n_upper, fixed)
         E = solo_evidence(poles, omega, Hw, s2, quantity, lower, n_upper)
         keep = E >= thr
     while keep.any():  # one round per eliminated mode
         idx = np.flatnonzero(keep)
-        e_k, _ = evidence(poles[idx], omega, Hw, quantity, lower, n_upper, fixed)
+        if e_all is not None and idx.size == poles.size:
+            e_k = e_all  # the same model as the first evidence: not computed twice
+        else:
+            e_k, _ = evidence(poles[idx], omega, Hw, quantity, lower, n_upper, fixed)
+        e_all = None
         E[idx] = e_k
         k = int(np.argmin(e_k))
         if e_k[k] >= thr:

@@ -18,11 +18,10 @@ Pipeline (every step vectorised over the frequency lines):
    the pseudo-poles of an edge that fail :func:`fbslab.modal.lsfd.pseudo_pole_test` (Akaike
    criterion: they cost more variance than the bias they remove) are left out and the poles
    refined again;
-6. residues, lower residual and constant upper residual at the refined poles from sdypy-EMA's
-   ``get_constants`` (LSFD), per FRF column, on the data less the higher upper-residual terms
-   ``UR_k s^k, k >= 1`` of the joint LSFD (sdypy-EMA has only the constant); by the projection
-   theorem the result is the joint least-squares solution, cross-checked by our own LSFD
-   (``info.lsfd_sdypy_vs_own``);
+6. residues, lower residual and upper residuals at the refined poles from our own joint LSFD
+   (:func:`fbslab.modal.lsfd.lsfd`); with ``SDYPY_LSFD_CHECK`` cross-checked by sdypy-EMA's
+   ``get_constants`` on the data less the residual-pole and higher upper-residual terms
+   (by the projection theorem the same least-squares solution; ``info.lsfd_sdypy_vs_own``);
 7. the picked poles that refinement could not settle become residual poles, the ones
    without evidence at the refined poles are dropped (:mod:`fbslab.modal.evidence`), ``n_modes``
    keeps the N with the most evidence; a pole whose residue matrix has a second rank-1 part
@@ -51,6 +50,7 @@ from .._records import Record
 from .._validate import check_band as _band
 from ..errors import FitError, IllConditionedWarning, ValidationError
 from ..frf import FRF
+from .arc import ArcPoles, arc_poles
 from .evidence import EVIDENCE_ALPHA, drop_unevident, evidence, evidence_threshold
 from .lsfd import (
     drop_insignificant,
@@ -107,7 +107,7 @@ class FitInfo(Record):
         The residual poles (Hz; each with its reason) kept in the model, not modes.
     lsfd_condition, lsfd_condition_with_residual_poles : float
         Condition numbers of the final LSFD basis. ``lsfd_sdypy_vs_own``: agreement of
-        sdypy-EMA's LSFD with fbslab's (relative), or None.
+        sdypy-EMA's LSFD with fbslab's (relative), or None when not run (``SDYPY_LSFD_CHECK``).
     relative_rms_misfit, relative_rms_misfit_max : float
         Misfit of the regenerated FRFs (relative to each FRF's RMS): overall and worst FRF.
     noise_rms : list of float
@@ -172,6 +172,10 @@ ORDER_MARGIN = 8
 MAX_AUTO_ORDER = 80
 #: Margin of data (fraction of the band width) given to the LSCF on each side of the band.
 LSCF_MARGIN = 0.05
+#: Cross-check the residues of every fit by sdypy-EMA's ``get_constants`` (LSFD) and store the
+#: relative difference in ``info.lsfd_sdypy_vs_own`` (off: a second LSFD of the whole band,
+#: 2 s on 60 x 3 x 8000 lines; tests/test_modal.py runs it).
+SDYPY_LSFD_CHECK = False
 
 
 def band_lines(freq: np.ndarray, band: tuple[float, float] | None) -> np.ndarray:
@@ -194,6 +198,69 @@ def band_lines(freq: np.ndarray, band: tuple[float, float] | None) -> np.ndarray
     return (freq >= lo) & (freq <= hi) & (freq > 0)
 
 
+def prominent_peaks(x: np.ndarray, prominence: float) -> np.ndarray:
+    """Indices of the peaks of ``x`` with at least ``prominence``, vectorised.
+
+    The same peaks as ``scipy.signal.find_peaks(x, prominence=prominence)[0]`` (local maxima,
+    a plateau's middle sample, never the first or last sample; prominence ``x[p] - max(left
+    base, right base)``, a base being the minimum of ``x`` between the peak and the nearest
+    strictly higher sample on that side, or the end: Matlab's and scipy's definition) without
+    importing ``scipy.signal`` (0.5 s, a fit's first call). The nearest higher sample is found
+    by binary lifting on a sparse table of block maxima and the bases from a sparse table of
+    block minima (Bender & Farach-Colton, "The LCA problem revisited", LATIN 2000): O(n log n)
+    array work, no loop over samples or peaks.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n,)
+        Real, finite.
+    prominence : float
+
+    Returns
+    -------
+    ndarray of int
+    """
+    x = np.asarray(x, float)
+    n = x.size
+    if n < 3:
+        return np.zeros(0, int)
+    # runs of equal samples; a run higher than both neighbouring runs, not the first or last
+    start = np.flatnonzero(np.concatenate([[True], x[1:] != x[:-1]]))
+    end = np.append(start[1:] - 1, n - 1)
+    v = x[start]
+    j = np.arange(1, v.size - 1)
+    j = j[(v[j - 1] < v[j]) & (v[j + 1] < v[j])]
+    peaks = (start[j] + end[j]) // 2
+    if peaks.size == 0:
+        return peaks
+    mx, mn = [x], [x]  # sparse tables: max / min of x[i : i + 2^k]
+    while 2 ** len(mx) <= n:  # log2(n) levels, not samples
+        h = 2 ** (len(mx) - 1)
+        mx.append(np.maximum(mx[-1][:-h], mx[-1][h:]))
+        mn.append(np.minimum(mn[-1][:-h], mn[-1][h:]))
+    val = x[peaks]
+    lo, hi = peaks.copy(), peaks.copy()  # widest [lo, hi] around each peak with x <= x[peak]
+    for k in range(len(mx) - 1, -1, -1):  # levels, not samples
+        w = 2 ** k
+        c = lo - w
+        ok = (c >= 0) & (mx[k][np.clip(c, 0, mx[k].size - 1)] <= val)
+        lo = np.where(ok, c, lo)
+        c = hi + 1
+        ok = (c + w <= n) & (mx[k][np.clip(c, 0, mx[k].size - 1)] <= val)
+        hi = np.where(ok, hi + w, hi)
+
+    def range_min(a: np.ndarray, b: np.ndarray) -> np.ndarray:  # min of x[a..b], a <= b
+        k = np.floor(np.log2(b - a + 1)).astype(int)
+        out = np.empty(a.size)
+        for lev in np.unique(k):  # levels, not samples
+            s = k == lev
+            out[s] = np.minimum(mn[lev][a[s]], mn[lev][b[s] - 2 ** lev + 1])
+        return out
+
+    prom = val - np.maximum(range_min(lo, peaks), range_min(peaks, hi))
+    return peaks[prom >= prominence]
+
+
 def peak_count(H3: np.ndarray, prominence_db: float = 3.0) -> int:
     """Number of peaks of the complex mode indicator function (CMIF) over the band.
 
@@ -212,12 +279,9 @@ def peak_count(H3: np.ndarray, prominence_db: float = 3.0) -> int:
     -------
     int
     """
-    from scipy.signal import find_peaks
-
     s1 = np.linalg.svd(H3, compute_uv=False)[:, 0]  # batched over the lines
     s1 = 20 * np.log10(np.maximum(s1, 1e-300 + 1e-12 * s1.max()))
-    peaks, _ = find_peaks(s1, prominence=prominence_db)
-    return int(peaks.size)
+    return int(prominent_peaks(s1, prominence_db).size)
 
 
 def auto_max_order(
@@ -300,11 +364,15 @@ def fit(
     refine : bool
         Output-error refinement of the picked poles (recommended; removes the LSCF damping
         bias under noise, and brings noise-free poles to round-off).
-    estimator : {"auto", "plscf", "lscf"}
+    estimator : {"auto", "plscf", "lscf", "lscf-sdypy", "arc"}
         Pole estimator: the poly-reference LSCF (:mod:`fbslab.modal.plscf`, matrix
         denominator, participation vectors that separate close modes seen differently by the
-        references) or sdypy-EMA's single-reference LSCF (references stacked as outputs).
-        ``"auto"``: pLSCF with two references or more, sdypy-EMA's LSCF with one.
+        references), sdypy-EMA's single-reference LSCF (references stacked as outputs;
+        ``"lscf"`` computes its poles for all orders from one factorisation,
+        ``"lscf-sdypy"`` runs sdypy-EMA's ``get_poles`` itself: the same poles to round-off,
+        :mod:`fbslab.modal.poles`), or the bilinear pLSCF of :mod:`fbslab.modal.arc` (not
+        forced real at the band edge). ``"auto"``: pLSCF with two references or more, the
+        LSCF with one.
     options : PickerOptions, optional
     **picker_options
         Fields of :class:`PickerOptions` (``tol_freq=``, ``min_mac=``, ...).
@@ -473,7 +541,10 @@ def _fit_once(
     ids = list(stab.picked) + list(stab.residual)
     poles0 = np.array([stab.cluster_by_id(c).pole for c in ids])
     info = FitInfo(
-        estimator="sdypy-EMA LSCF (references stacked)" if isinstance(lscf, LSCFPoles)
+        estimator=("sdypy-EMA LSCF (references stacked)" if estimator == "lscf-sdypy" else
+                   "LSCF (sdypy-EMA's estimator, all orders from one factorisation; references "
+                   "stacked)") if isinstance(lscf, LSCFPoles)
+                  else "bilinear pLSCF, orthogonal bases (band edge)" if isinstance(lscf, ArcPoles)
                   else "pLSCF (poly-reference)",
         max_order=int(max_order),
         max_order_auto=auto_info,
@@ -654,13 +725,14 @@ def _fit_once(
         raise FitError(f"two picked modes merged during refinement near "
                        f"{abs(poles[k]) / 2 / np.pi:.6g} Hz")
 
-    # Residues: sdypy-EMA's get_constants (modes, LR, constant UR) on the data less the
-    # pseudo-pole terms and the higher upper-residual terms of the joint LSFD: by the
-    # projection (Frisch-Waugh-Lovell) theorem its residues are those of the joint
-    # least-squares solution; our own LSFD cross-checks them.
+    # Residues: our own joint LSFD (modes, residual poles, LR, UR_k); with
+    # SDYPY_LSFD_CHECK, cross-checked by sdypy-EMA's get_constants (modes, LR, constant UR)
+    # on the data less the pseudo-pole terms and the higher upper-residual terms of the
+    # joint LSFD: by the projection (Frisch-Waugh-Lovell) theorem its residues are those of
+    # the joint least-squares solution.
     m = poles.size
     p_all = np.concatenate([poles, fixed])
-    R_own, LR_own, UR_own, cond = lsfd(p_all, omega, H2d, frf.quantity, lower_residual, n_upper)
+    R_all, LR, UR, cond = lsfd(p_all, omega, H2d, frf.quantity, lower_residual, n_upper)
     cond_modes = lsfd_condition(poles, fixed, omega, frf.quantity, lower_residual, n_upper)
     info.lsfd_condition = cond_modes
     info.lsfd_condition_with_residual_poles = cond
@@ -668,18 +740,17 @@ def _fit_once(
         warnings.warn(f"LSFD design matrix is ill-conditioned (condition number "
                       f"{cond_modes:.3g}): residues may carry amplified noise",
                       IllConditionedWarning, stacklevel=2)
-    # the pseudo-pole terms and the UR_k s^k (k >= 1) terms of the joint LSFD are taken off
-    # the data first: sdypy-EMA then sees the modes, LR and UR_0 only (well conditioned)
-    UR_extra = np.concatenate([np.zeros((H2d.shape[1], 1)), UR_own[:, 1:]], axis=1) \
-        if n_upper > 1 else np.zeros((H2d.shape[1], 0))
-    R_extra = np.concatenate([np.zeros_like(R_own[:, :m]), R_own[:, m:]], axis=1)
-    extra = synthesise(p_all, R_extra, np.zeros_like(LR_own), UR_extra, omega, frf.quantity)
-    R, LR, UR0 = ema_constants(freq, H2d - extra, poles, frf.quantity, lower_residual,
-                               n_upper > 0)
-    R_all = np.concatenate([R, R_own[:, m:]], axis=1)
-    UR = np.concatenate([UR0[:, None], UR_own[:, 1:]], axis=1) if n_upper else UR_own
-    scale = max(float(np.abs(R_own[:, :m]).max()), 1e-300)
-    info.lsfd_sdypy_vs_own = float(np.abs(R_all[:, :m] - R_own[:, :m]).max() / scale)
+    if SDYPY_LSFD_CHECK:
+        # the pseudo-pole terms and the UR_k s^k (k >= 1) terms of the joint LSFD are taken
+        # off the data first: sdypy-EMA then sees the modes, LR and UR_0 only
+        UR_extra = np.concatenate([np.zeros((H2d.shape[1], 1)), UR[:, 1:]], axis=1) \
+            if n_upper > 1 else np.zeros((H2d.shape[1], 0))
+        R_extra = np.concatenate([np.zeros_like(R_all[:, :m]), R_all[:, m:]], axis=1)
+        extra = synthesise(p_all, R_extra, np.zeros_like(LR), UR_extra, omega, frf.quantity)
+        R_ema, _, _ = ema_constants(freq, H2d - extra, poles, frf.quantity, lower_residual,
+                                    n_upper > 0)
+        scale = max(float(np.abs(R_all[:, :m]).max()), 1e-300)
+        info.lsfd_sdypy_vs_own = float(np.abs(R_ema - R_all[:, :m]).max() / scale)
     fitted = synthesise(p_all, R_all, LR, UR, omega, frf.quantity)
     err = np.sqrt(np.mean(np.abs(fitted - H2d) ** 2, axis=0)) / rms
     info.relative_rms_misfit = float(np.sqrt(np.mean(err**2)))
@@ -732,7 +803,7 @@ def _fit_once(
     )
 
 
-ESTIMATORS = ("auto", "plscf", "lscf")
+ESTIMATORS = ("auto", "plscf", "lscf", "lscf-sdypy", "arc")
 
 
 def _split_merged(ids, poles, poles0, ghost, stab, omega, H2d, Hw, rms, quantity, lower,
@@ -917,14 +988,15 @@ def pole_search(freq: np.ndarray, H3: np.ndarray, Hw: np.ndarray, max_order: int
 
     Returns
     -------
-    LSCFPoles or PLSCFPoles
+    LSCFPoles, PLSCFPoles or ArcPoles
     """
     if estimator not in ESTIMATORS:
         raise ValidationError(f"estimator: expected one of {', '.join(ESTIMATORS)}, "
                               f"got {estimator!r}")
     n_in = H3.shape[2]
-    if estimator == "lscf" or (estimator == "auto" and n_in == 1):
-        return lscf_poles(freq, Hw, max_order, quantity)
+    if estimator in ("lscf", "lscf-sdypy") or (estimator == "auto" and n_in == 1):
+        return lscf_poles(freq, Hw, max_order, quantity,
+                          engine="sdypy" if estimator == "lscf-sdypy" else "fbslab")
     # D_o H D_i is a right fraction with the same poles (see fbslab.modal.plscf)
     d_o = np.sqrt(np.mean(np.abs(H3) ** 2, axis=(0, 2)))
     Hs = H3 / np.where(d_o > 0, d_o, 1.0)[None, :, None]
@@ -933,6 +1005,12 @@ def pole_search(freq: np.ndarray, H3: np.ndarray, Hw: np.ndarray, max_order: int
     # matrix orders 1..max_order: n_i roots per order, at least as many as the stacked LSCF
     # (on the reducer subsystems the pLSCF poles of order n are as converged as the LSCF
     # poles of n pairs, not of 2 n / n_i pairs)
+    if estimator == "arc":
+        return arc_poles(freq, Hs, max_order)
+    # (the z-domain model is real at z = -1, just above the last line: a heavily damped mode
+    # near the upper edge gets an unstable edge pole there; the bilinear-map estimator is not
+    # forced real at the edge. "auto" does not switch to it: an unstable pLSCF pole at the
+    # last line is not specific, it is there in most lightly damped fits too)
     return plscf_poles(freq, Hs, max_order)
 
 

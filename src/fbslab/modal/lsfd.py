@@ -240,6 +240,152 @@ def ema_constants(
     return np.asarray(model.A, complex), LR.reshape(n), UR.reshape(n)
 
 
+#: Largest condition number of the column-scaled design accepted by :func:`lsfd_normal`
+#: (its normal matrix has the square: ``eps * NORMAL_COND_MAX**2 = 2e-6`` relative error in
+#: the worst-determined coefficient); beyond it the QR of :func:`lsfd` is used.
+NORMAL_COND_MAX = 1e5
+
+
+def _pole_gram(mu: np.ndarray, s: np.ndarray, p: int, sig: np.ndarray,
+               psum: np.ndarray) -> np.ndarray:
+    """``sum_k conj(s_k^p / (s_k - mu_i)) s_k^p / (s_k - mu_j)`` in closed form, ``s = i omega``.
+
+    With ``x_i = -conj(mu_i)`` (``conj(1/(s - mu)) = -1/(s - x)`` on the imaginary axis) and
+    ``conj(s^p) = (-1)^p s^p`` the entry is ``(-1)^(p+1) D_2p``, ``D_k = sum s^k / ((s - x)(s -
+    mu_j))``. Partial fractions give ``D_0 = (Sigma(x) - Sigma(mu_j)) / (x - mu_j)`` with
+    ``Sigma(y) = sum_k 1 / (s_k - y)`` (``Sigma(x) = -conj(Sigma(mu_i))``), and ``s^k/(s - y) =
+    s^(k-1) + y s^(k-1)/(s - y)`` the recursions ``T_k(y) = y T_(k-1)(y) + P_(k-1)``, ``D_k = x
+    D_(k-1) + T_(k-1)(mu_j)`` (``T_k(y) = sum s^k / (s - y)``, ``P_j = sum s^j``), which never
+    subtract the large polynomial parts of two ``T``. ``x - mu_j = -(conj(mu_i) + mu_j)`` has a
+    positive real part for stable poles: no division by zero. O(m^2) work once the sums are
+    known, instead of O(n_f m^2) for the product of the basis with itself.
+
+    Parameters
+    ----------
+    mu : ndarray, shape (k,)
+        Poles, ``Re < 0``.
+    s : ndarray, shape (n_f,)
+        ``i omega`` of the lines.
+    p : int
+        Power of ``s`` in the weight ``q = s^p``.
+    sig : ndarray, shape (k,)
+        ``Sigma(mu)``.
+    psum : ndarray, shape (2 p,)
+        ``P_j = sum_k s_k^j``, j = 0 .. 2p - 1.
+
+    Returns
+    -------
+    ndarray, shape (k, k), Hermitian
+    """
+    x = -np.conj(mu)
+    D = (-np.conj(sig)[:, None] - sig[None, :]) / (x[:, None] - mu[None, :])
+    T = sig.copy()
+    for k in range(1, 2 * p + 1):  # powers of s (at most 4), not lines
+        D = x[:, None] * D + T[None, :]
+        T = mu * T + psum[k - 1]
+    return (-1.0) ** (p + 1) * D
+
+
+def lsfd_normal(
+    poles: np.ndarray | list[np.ndarray],
+    omega: np.ndarray,
+    H2d: np.ndarray,
+    quantity: str = "receptance",
+    lower: bool = True,
+    n_upper: int = 1,
+):
+    """:func:`lsfd` by the normal equations, their pole block in closed form (fast, less exact).
+
+    The real design ``P = [Re G; Im G]`` of :func:`basis` is ``G = F C``: ``F`` the complex
+    functions ``q/(s - lambda_r)``, ``q/(s - conj(lambda_r))`` and the monomials ``q s^-2``,
+    ``q s^k`` of the residual terms, ``C`` the constant complex map of :func:`basis`. Then ``P^T
+    P = Re(C^H F^H F C)`` and ``P^T y = Re(C^H F^H Y)``; the pole block of ``F^H F`` comes from
+    :func:`_pole_gram` (no product of the basis with itself), the rest from one product of the
+    ``1/(s - mu)`` with the data and the few monomials. The column-scaled normal equations are
+    solved by Cholesky: relative error ``O(eps cond(P)^2)`` against ``O(eps cond(P))`` for the
+    QR of :func:`lsfd`; above ``NORMAL_COND_MAX`` :func:`lsfd` itself is used. Made for the
+    residue *vectors* the picker compares by MAC (one LSFD per model order,
+    :func:`fbslab.modal.picker.pick_poles`): several pole sets in one call share the data
+    products.
+
+    Parameters
+    ----------
+    poles : ndarray, shape (m,), or list of them
+        One pole set, or several (one LSFD each).
+    omega, H2d, quantity, lower, n_upper
+        As :func:`lsfd`.
+
+    Returns
+    -------
+    As :func:`lsfd` (``cond``: condition number of the column-scaled design, ``sqrt`` of that
+    of the scaled normal matrix), or a list of such tuples when ``poles`` is a list.
+    """
+    sets = poles if isinstance(poles, list) else [poles]
+    p = QUANTITIES[quantity]
+    s = 1j * omega
+    expo = ([p - 2] if lower else []) + [p + k for k in range(n_upper)]
+    nm = len(expo)
+    Mo = s[:, None] ** np.array(expo, int)[None, :] if nm else np.zeros((s.size, 0), complex)
+    # conj(conj(q) [Mo, Y]) and ones: one product per pole set gives the pole rows of
+    # F^H [Mo, Y] and the sums Sigma(mu)
+    Z = np.concatenate([np.conj(np.conj(s ** p)[:, None] * np.concatenate([Mo, H2d], axis=1)),
+                        np.ones((s.size, 1))], axis=1)
+    MM = np.conj(Mo).T @ Mo
+    MY = np.conj(Mo).T @ H2d
+    psum = np.array([np.sum(s ** j) for j in range(2 * p)])  # powers, not lines
+    out = []
+    for lam in sets:  # pole sets (model orders), not lines
+        lam = np.asarray(lam, complex)
+        m = lam.size
+        mu = np.concatenate([lam, np.conj(lam)])
+        Et = np.subtract.outer(mu, s)
+        np.reciprocal(Et, out=Et)  # (2m, n_f): -1/(s - mu), pole-major (faster product)
+        EZ = -(Et @ Z)
+        sig = EZ[:, -1]
+        EZ = np.conj(EZ[:, :-1])  # rows: sum_k conj(q/(s - mu)) [Mo, Y]
+        nF = 2 * m + nm
+        Phi = np.empty((nF, nF), complex)
+        Phi[:2 * m, :2 * m] = _pole_gram(mu, s, p, sig, psum)
+        Phi[:2 * m, 2 * m:] = EZ[:, :nm]
+        Phi[2 * m:, :2 * m] = np.conj(EZ[:, :nm]).T
+        Phi[2 * m:, 2 * m:] = MM
+        Psi = np.concatenate([EZ[:, nm:], MY], axis=0)
+        # C: the columns of basis() from the functions F
+        C = np.zeros((nF, 2 * m + 2 * nm), complex)
+        r = np.arange(m)
+        C[r, r] = C[m + r, r] = 1.0
+        C[r, m + r] = 1j
+        C[m + r, m + r] = -1j
+        j = np.arange(nm)
+        C[2 * m + j, 2 * m + 2 * j] = 1.0
+        C[2 * m + j, 2 * m + 2 * j + 1] = 1j
+        N = (np.conj(C).T @ Phi @ C).real
+        N = 0.5 * (N + N.T)
+        b = (np.conj(C).T @ Psi).real
+        sc = np.sqrt(np.maximum(np.diag(N), 0.0))
+        sc[sc == 0] = 1.0
+        Ns = N / sc[:, None] / sc[None, :]
+        cond, L = float("inf"), None
+        if np.all(np.isfinite(Ns)) and np.all(np.isfinite(b)):
+            ev = np.linalg.eigvalsh(Ns)
+            if ev[0] > 0:
+                cond = float(np.sqrt(ev[-1] / ev[0]))
+            if cond < NORMAL_COND_MAX:
+                try:
+                    L = np.linalg.cholesky(Ns)
+                except np.linalg.LinAlgError:
+                    L = None
+        if L is None:  # ill-conditioned (or a pole on the axis): the QR LSFD
+            out.append(lsfd(lam, omega, H2d, quantity, lower, n_upper))
+            continue
+        from scipy.linalg import cho_solve
+
+        c = cho_solve((L, True), b / sc[:, None]) / sc[:, None]
+        R, LR, UR = _unpack(c, m, lower, n_upper)
+        out.append((R, LR, UR, cond))
+    return out if isinstance(poles, list) else out[0]
+
+
 def pseudo_poles(
     f_lo: float, f_hi: float, df: float, lower: bool = True, upper: bool = True
 ) -> np.ndarray:
@@ -338,19 +484,44 @@ def pseudo_pole_test(
     n_c = Hw.shape[1]
     allp = np.concatenate([poles] + [v for v in sides.values()])
     G = basis(allp, omega, quantity, lower, n_upper)
-    rss = float(np.sum(np.abs(_projection_residual(G, Hw)) ** 2))
     n_eq = 2 * Hw.size
     dof = max(n_eq - G.shape[1] * n_c, 1)
+    # one factorisation of the whole design: the RSS without the columns g is RSS + ||U_g^T
+    # z||^2 (the downdate of :func:`_downdated_significance`: e_(-g) = e + Q U_g U_g^T z, e
+    # orthogonal to Q), unless the design is ill-conditioned (then refits)
+    M = allp.size
+    offsets, k0 = {}, poles.size
+    for name, ps in sides.items():
+        offsets[name] = np.arange(k0, k0 + ps.size)
+        k0 += ps.size
+    P = np.concatenate([G.real, G.imag], axis=0)
+    sc = np.linalg.norm(P, axis=0)
+    sc[sc == 0] = 1.0
+    Q, R, _ = orthonormal_factor(P / sc)
+    sv = np.linalg.svd(R, compute_uv=False)
+    rhs = np.concatenate([Hw.real, Hw.imag], axis=0)
+    z = Q.T @ rhs
+    e = Q @ z
+    np.subtract(rhs, e, out=e)
+    ev = e.reshape(-1)
+    rss = float(ev @ ev)
     sigma2 = max(rss / dof, 1e-300)
+    downdate = bool(sv[-1] > sv[0] / SIGNIFICANCE_DOWNDATE_COND)
+    W = np.linalg.solve(R.T, np.eye(R.shape[0])) if downdate else None
     out = {}
     for name, ps in sides.items():
         if ps.size == 0:
             out[name] = {"keep": False, "gain": 0.0, "penalty": 0.0}
             continue
-        rest = np.concatenate([poles] + [v for k, v in sides.items() if k != name])
-        rss_wo = float(np.sum(np.abs(_projection_residual(
-            basis(rest, omega, quantity, lower, n_upper), Hw)) ** 2))
-        gain = (rss_wo - rss) / sigma2
+        if downdate:
+            U = np.linalg.qr(W[:, np.concatenate([offsets[name], M + offsets[name]])])[0]
+            uz = U.T @ z
+            gain = float(np.einsum("ij,ij->", uz, uz)) / sigma2
+        else:
+            rest = np.concatenate([poles] + [v for k, v in sides.items() if k != name])
+            rss_wo = float(np.sum(np.abs(_projection_residual(
+                basis(rest, omega, quantity, lower, n_upper), Hw)) ** 2))
+            gain = (rss_wo - rss) / sigma2
         penalty = 2.0 * (2 * ps.size * n_c)  # Akaike: 2 per real parameter
         out[name] = {"keep": bool(gain > penalty), "gain": float(gain), "penalty": float(penalty)}
     return out
@@ -453,16 +624,28 @@ def _downdated_significance(G: np.ndarray, Hw: np.ndarray, groups: list[list[int
     W = np.linalg.solve(R.T, np.eye(R.shape[0]))  # R^-T (p x p; p is small)
     rhs = np.concatenate([Hw.real, Hw.imag], axis=0)
     z = Q.T @ rhs
-    e = rhs - Q @ z
+    e = Q @ z
+    np.subtract(rhs, e, out=e)  # e = rhs - Q z, in place
+    h2 = np.einsum("ij,ij->i", rhs, rhs)
+    h2 = h2[:n] + h2[n:]  # data energy per line
     out = np.zeros(len(groups))
     for r, (g, win) in enumerate(zip(groups, windows)):
-        rows = np.concatenate([np.flatnonzero(win), n + np.flatnonzero(win)])
-        energy = float(np.sum(rhs[rows] ** 2))
+        k = np.flatnonzero(win)
+        energy = float(np.sum(h2[k]))
         if energy == 0:
             continue
+        # the lines of the window: two slices (a window is an interval of lines) or indices
+        top = slice(k[0], k[-1] + 1) if k[-1] - k[0] + 1 == k.size else k
+        bot = slice(n + k[0], n + k[-1] + 1) if k[-1] - k[0] + 1 == k.size else n + k
         U = np.linalg.qr(W[:, g])[0]
-        ew = e[rows] + Q[rows] @ (U @ (U.T @ z))
-        gain = float(np.sum(ew**2) - np.sum(e[rows] ** 2))
+        # ||e_w + A t||^2 - ||e_w||^2 = 2 <A^T e_w, t> + <(A^T A) t, t>, A = Q_w U (lines x
+        # 2|g|), t = U^T z: no (lines x n_cols) temporary, and no difference of large sums
+        t = U.T @ z
+        gain = 0.0
+        for rows in (top, bot):
+            A = Q[rows] @ U
+            gain += float(2.0 * np.einsum("kc,kc->", A.T @ e[rows], t)
+                          + np.einsum("kc,kc->", (A.T @ A) @ t, t))
         out[r] = np.sqrt(max(gain, 0.0) / energy)
     return out
 
@@ -617,6 +800,23 @@ MAX_PASSES = 4
 #: A pass (but the last) ends as soon as a pole has stayed on a bound for this many
 #: iterations: it will be held at its start anyway, and the others need not converge first.
 PINNED_ITERATIONS = 5
+#: Sub-band refinement (:func:`refine_poles`): free poles whose bands ``omega_d +-
+#: SUBBAND_GROUP |sigma|`` overlap are refined together (close modes), ...
+SUBBAND_GROUP = 1.0
+#: ... each group on the lines within ``SUBBAND_HALFWIDTHS`` half-power half-widths
+#: ``|sigma|`` of its poles, ...
+SUBBAND_HALFWIDTHS = 8.0
+#: ... and at least this many lines, or four per real basis column (the other poles and the
+#: residual terms are in the window's basis with free residues), whichever is more.
+SUBBAND_MIN_LINES = 64
+#: Default of :func:`refine_poles`' ``subband``. Off: on the 60 x 3 x 8000 benchmark file the
+#: sub-bands cut the refinement from 18.7 to 5.8 CPU s (the fit from 27 to 14), the same
+#: 21 modes, but a window reverts a weak ghost pole that the full-data passes shrink to an
+#: insignificant one instead (a flat valley: the choice depends on the path and on the lines
+#: outside the window); three neighbouring modes then move by 0.7-1.9 of their standard
+#: errors, and the one-reference close-pair test of tests/test_modal.py gets the warning for
+#: such a ghost (the same six modes). Measurements: /work/notes/h13-subband.md.
+SUBBAND = False
 
 
 def refine_poles(
@@ -634,6 +834,8 @@ def refine_poles(
     ftol: float = 1e-12,
     fixed: np.ndarray | None = None,
     stat_tol: float = STAT_TOL,
+    subband: bool | None = None,
+    revert_pinned: bool = False,
 ):
     """Output-error least-squares refinement of the poles (variable projection).
 
@@ -665,6 +867,16 @@ def refine_poles(
     stat_tol : float
         Statistical stopping rule: stop when the Gauss-Newton step is shorter than
         ``stat_tol`` standard errors of the poles (:func:`fbslab._lm.minimize`); 0 disables it.
+    subband : bool, optional
+        Refine groups of close poles on the lines near them first (:func:`_subband_start`),
+        then the poles no window reverted together on all the lines from there, with the
+        same passes and revert rule (the result is a full-data optimum of those poles).
+        False: the full-data refinement only. Default ``SUBBAND``.
+    revert_pinned : bool
+        A pass stopped by a pole that stayed ``PINNED_ITERATIONS`` on a bound reverts only
+        the poles that did so; the others that touch a bound at that moment go on (used in
+        the sub-bands: the poles are reverted one at a time, as the full refinement's passes
+        do when the other poles are far from settled).
 
     Returns
     -------
@@ -678,7 +890,8 @@ def refine_poles(
         are refined again, up to ``MAX_PASSES`` passes, a pass ending as soon as a pole has
         stayed ``PINNED_ITERATIONS`` iterations on a bound), ``passes`` (per pass: free
         poles, evaluations, the stopping rule that ended it and the last Gauss-Newton step in
-        standard errors).
+        standard errors) and ``subband`` (None, or the groups, their lines and evaluations:
+        :func:`_subband_start`; ``nfev`` and ``passes`` count the full-data evaluations only).
 
     Notes
     -----
@@ -710,6 +923,18 @@ def refine_poles(
     reverted: list[int] = []
     at_bound: list[int] = []
     passes: list[dict] = []
+    sub = None
+    if (SUBBAND if subband is None else subband) and m:
+        sub = _subband_start(poles, x_all, scale, omega, H2d, weights, quantity, lower, n_upper,
+                             freq_window, zeta_max, max_iter, xtol, ftol, fixed, stat_tol)
+    if sub is not None:
+        # the poles a window reverted stay held at their start; the full-data passes below
+        # refine the others from the windows' optimum (and revert any that ends on a bound)
+        x_all = sub.pop("x")
+        at_bound, reverted = list(sub["at_bound"]), list(sub["reverted"])
+        free[reverted] = False
+        cost0 = 0.5 * float(np.sum(_residual(np.concatenate([poles, fixed]), omega, Yw,
+                                              quantity, lower, n_upper)[0] ** 2))
     for attempt in range(MAX_PASSES):  # another pass when poles ended on their bounds
         last = attempt == MAX_PASSES - 1
         idx = np.flatnonzero(free)
@@ -728,10 +953,12 @@ def refine_poles(
             cost0 = res["cost_start"]
         lo, hi = lo_all[sel], hi_all[sel]
         edge = (np.abs(x - lo) <= 1e-9 * np.abs(lo)) | (np.abs(x - hi) <= 1e-9 * np.abs(hi))
+        if revert_pinned and res.get("stop") == "stopped":
+            edge &= res["pinned"]
         k_edge = sorted({int(idx[k % idx.size]) for k in np.flatnonzero(edge)})
         x_all[sel] = x
         if attempt == 0:
-            at_bound = k_edge
+            at_bound = sorted(set(at_bound) | set(k_edge))
         if not k_edge:
             break
         for k in k_edge:  # revert to the start and hold
@@ -750,7 +977,112 @@ def refine_poles(
     return out, {"nfev": total["nfev"], "iterations": total["iterations"],
                  "cost_start": float(cost0 if cost0 is not None else cost_end),
                  "cost_end": cost_end, "status": res["status"], "at_bound": at_bound,
-                 "reverted": reverted, "passes": passes}
+                 "reverted": reverted, "passes": passes, "subband": sub}
+
+
+def _subband_groups(lam: np.ndarray, omega: np.ndarray, n_basis: int):
+    """Groups of close poles and the lines of each group's window.
+
+    Poles whose bands ``omega_d +- SUBBAND_GROUP |sigma|`` overlap form a group (a chain of
+    overlaps: close modes are refined together). A group's window is the lines within
+    ``SUBBAND_HALFWIDTHS |sigma|`` of its poles, widened about its centre to at least
+    ``max(SUBBAND_MIN_LINES, 2 n_basis)`` lines (four real rows per real basis column).
+
+    Parameters
+    ----------
+    lam : ndarray, shape (m,)
+        Poles (rad/s).
+    omega : ndarray, shape (n_freq,)
+    n_basis : int
+        Real basis columns of a window's model (all poles and the residual terms).
+
+    Returns
+    -------
+    list of (ndarray of int, ndarray of int)
+        Per group, the indices of its poles and of its window's lines (ascending).
+    """
+    wd, hw = lam.imag, np.abs(lam.real)
+    order = np.argsort(wd)
+    lo_g, hi_g = wd - SUBBAND_GROUP * hw, wd + SUBBAND_GROUP * hw
+    groups: list[list[int]] = []
+    reach = -np.inf
+    for k in order:  # poles (few), not lines
+        if groups and lo_g[k] <= reach:  # overlaps the group so far
+            groups[-1].append(int(k))
+            reach = max(reach, hi_g[k])
+        else:
+            groups.append([int(k)])
+            reach = hi_g[k]
+    need = min(omega.size, max(SUBBAND_MIN_LINES, 2 * n_basis))
+    out = []
+    for g in groups:
+        g = np.array(sorted(g))
+        a = np.min(wd[g] - SUBBAND_HALFWIDTHS * hw[g])
+        b = np.max(wd[g] + SUBBAND_HALFWIDTHS * hw[g])
+        lines = np.flatnonzero((omega >= a) & (omega <= b))
+        if lines.size < need:  # the nearest lines to the window's centre
+            lines = np.sort(np.argsort(np.abs(omega - 0.5 * (a + b)), kind="stable")[:need])
+        out.append((g, lines))
+    return out
+
+
+def _subband_start(poles, x_all, scale, omega, H2d, weights, quantity, lower, n_upper,
+                   freq_window, zeta_max, max_iter, xtol, ftol, fixed, stat_tol):
+    """Start of :func:`refine_poles` from sub-band refinements (one sweep over the groups).
+
+    A pole's basis column matters mostly near its own frequency: each group of close poles
+    (:func:`_subband_groups`) is refined by :func:`refine_poles` on its window's lines only,
+    every other pole (at its latest value: a Gauss-Seidel sweep), the ``fixed`` poles and the
+    residual terms held in the window's basis with free residues, with the same search box
+    (from the same start) and the same revert rule (a pole that ends on its bound is put back
+    at its start and held; a pass stopped by a pinned pole reverts that one only:
+    ``revert_pinned``). The groups go smallest first. The windows together hold a few times
+    the data's lines, so a sweep costs a few full-data evaluations per iteration. The caller then refines all
+    free poles on all the lines from there (the result is the full-data optimum of the poles
+    left free). Exact for well-determined poles (``tests/test_refine_subband.py``); a weak
+    ghost pole (a flat valley, an optimum the tails outside the window decide) may be
+    reverted here where the full-data passes would not, or the reverse.
+
+    Returns
+    -------
+    dict or None
+        ``x`` (the start, ``[sigma, omega_d] / scale``), ``reverted`` and ``at_bound``
+        (pole indices), ``groups`` (per group: poles, lines, nfev, status, reverted,
+        at_bound), ``line_evaluations`` (lines times evaluations, summed); None when a
+        single group spans more than half the lines (no cheaper than the full refinement).
+    """
+    m = poles.size
+    n_basis = 2 * (m + fixed.size) + 2 * bool(lower) + 2 * n_upper
+    groups = _subband_groups(poles, omega, n_basis)
+    if len(groups) < 2 and 2 * groups[0][1].size > omega.size:
+        return None  # one group over most lines: no cheaper than the full refinement
+    x = x_all.copy()
+    reverted: set[int] = set()
+    at_bound: set[int] = set()
+    # the small groups first (isolated modes settle in a step or two), so that the groups of
+    # close modes see their neighbours refined
+    groups.sort(key=lambda gl: gl[0].size)
+    info = []
+    for g, lines in groups:  # groups of poles (few), not lines
+        cur = (x[:m] + 1j * x[m:]) * scale
+        others = np.concatenate([np.delete(cur, g), fixed])
+        pg, ri = refine_poles(poles[g], omega[lines], H2d[lines], weights, quantity, lower,
+                              n_upper, freq_window, zeta_max, max_iter, xtol, ftol,
+                              fixed=others, stat_tol=stat_tol, subband=False,
+                              revert_pinned=True)
+        x[g], x[m + g] = pg.real / scale, pg.imag / scale
+        for k in ri["reverted"]:  # back at the start exactly, as refine_poles holds it
+            x[g[k]], x[m + g[k]] = poles.real[g[k]] / scale, poles.imag[g[k]] / scale
+        info.append({"poles": [int(k) for k in g], "lines": int(lines.size),
+                     "nfev": int(ri["nfev"]), "status": str(ri["status"]),
+                     "reverted": [int(g[k]) for k in ri["reverted"]],
+                     "at_bound": [int(g[k]) for k in ri["at_bound"]]})
+    for d in info:
+        reverted |= set(d["reverted"])
+        at_bound |= set(d["at_bound"])
+    return {"x": x, "reverted": sorted(reverted), "at_bound": sorted(at_bound),
+            "groups": info,
+            "line_evaluations": int(sum(d["lines"] * d["nfev"] for d in info))}
 
 
 def _residual(lam: np.ndarray, omega, Yw, quantity, lower, n_upper, Yr=None):
@@ -773,6 +1105,7 @@ def normal_equations(
     quantity: str,
     scale: float,
     col_var: np.ndarray | None = None,
+    rC: np.ndarray | None = None,
 ):
     """Gauss-Newton normal equations of the variable-projection problem (Kaufman's Jacobian).
 
@@ -793,10 +1126,11 @@ def normal_equations(
         Free poles (rad/s).
     Cg : ndarray, shape (2, m, n_cols)
         LSFD coefficients ``Re R``, ``Im R`` of the free poles.
-    Q : ndarray, shape (2 n_freq, p)
-        Orthonormal basis of the whole design (free and fixed columns).
-    r : ndarray, shape (2 n_freq, n_cols)
-        Residual ``[Re; Im]`` (weighted data units).
+    Q : ndarray, shape (2 n_freq, p), or tuple of such blocks
+        Orthonormal basis of the whole design (free and fixed columns), or mutually
+        orthogonal orthonormal blocks of it (e.g. ``(Q_x, Q_f)`` of :class:`_FixedSplit`).
+    r : ndarray, shape (2 n_freq, n_cols), or None
+        Residual ``[Re; Im]`` (weighted data units); only ``rC`` is used when given.
     omega : ndarray, shape (n_freq,)
     quantity : str
     scale : float
@@ -804,6 +1138,9 @@ def normal_equations(
     col_var : ndarray, shape (n_cols,), optional
         Variance of each real residual of column c: also returns ``J^T S J`` with ``S`` the
         diagonal of those variances (the middle of the sandwich covariance).
+    rC : ndarray, shape (2 n_freq, 2 m), optional
+        ``r @ Cg.reshape(2 m, n_cols).T``, if the caller has it (:class:`_FixedSplit` forms it
+        without the residual).
 
     Returns
     -------
@@ -813,21 +1150,29 @@ def normal_equations(
         Only when ``col_var`` is given.
     """
     m = lam.size
-    w = omega[:, None]
-    q = _q(omega, quantity)[:, None]
-    a2 = (1.0 / (1j * w - lam[None, :])) ** 2
-    b2 = (1.0 / (1j * w - np.conj(lam)[None, :])) ** 2
+    n = omega.size
+    iw = 1j * omega[:, None]
+    a2 = 1.0 / (iw - lam[None, :])
+    a2 *= a2
+    b2 = 1.0 / (iw - np.conj(lam)[None, :])
+    b2 *= b2
     # derivatives of the basis columns (g1 = q (a + b), g2 = i q (a - b)): with u = q (a^2 +
     # b^2), v = i q (a^2 - b^2), d g1 / d sigma = u, d g2 / d sigma = v, d g1 / d omega_d = v,
-    # d g2 / d omega_d = -u (Cauchy-Riemann): two distinct columns per pole, D2 = [u, v]
-    D2 = np.concatenate([q * (a2 + b2), 1j * q * (a2 - b2)], axis=1)  # (n_f, 2 [j] m)
-    D2 = np.concatenate([D2.real, D2.imag], axis=0)
+    # d g2 / d omega_d = -u (Cauchy-Riemann): two distinct columns per pole, D2 = [u, v],
+    # real stacked (Re(i z) = -Im z, Im(i z) = Re z), shape (2 n_f, 2 [j] m)
+    u, v = a2 + b2, a2 - b2
+    if QUANTITIES[quantity]:
+        q = _q(omega, quantity)[:, None]
+        u, v = q * u, q * v
+    D2 = np.empty((2 * n, 2 * m))
+    D2[:n, :m], D2[n:, :m], D2[:n, m:], D2[n:, m:] = u.real, u.imag, -v.imag, v.real
     # E^T E = D^T D - (Q^T D)^T (Q^T D) (Q orthonormal); explicit if it cancels badly
-    B = Q.T @ D2
+    blocks = tuple(Q) if isinstance(Q, (tuple, list)) else (Q,)
+    Bs = [Qb.T @ D2 for Qb in blocks]
     DtD = D2.T @ D2
-    G2 = DtD - B.T @ B
+    G2 = DtD - sum(B.T @ B for B in Bs)
     if np.any(np.diag(G2) < 1e-6 * np.diag(DtD)):
-        E = D2 - Q @ B
+        E = D2 - sum(Qb @ B for Qb, B in zip(blocks, Bs))
         G2 = E.T @ E
     G2 = G2.reshape(2, m, 2, m).transpose(0, 2, 1, 3)  # (j, j', k, v)
     jmap = np.array([[0, 1], [1, 0]])  # (t, g) -> j
@@ -838,7 +1183,9 @@ def normal_equations(
     JtJ = scale**2 * np.einsum("tguhkv,gkhv->tkuv", G6, C2).reshape(2 * m, 2 * m)
     # J^T r = -scale sum_{g,c} D_(t,k,g)^T r_c c_gkc: contract r with the coefficients
     # first (2 m columns instead of n_c x 4 m products)
-    W = (r @ Cg.reshape(2 * m, -1).T).reshape(-1, 2, m)  # (2 n_f, g, k)
+    if rC is None:
+        rC = r @ Cg.reshape(2 * m, -1).T
+    W = rC.reshape(-1, 2, m)  # (2 n_f, g, k)
     Z = np.einsum("njk,ngk->jgk", D2.reshape(-1, 2, m), W)
     Jtr = -scale * np.einsum("tg,tgk->tk", smap, Z[jmap, np.arange(2)[None, :]]).reshape(2 * m)
     if col_var is None:
@@ -848,20 +1195,72 @@ def normal_equations(
     return JtJ, Jtr, JtSJ
 
 
+#: A free column (unit norm) whose norm drops below this in the projection off the fixed
+#: columns is projected a second time (:class:`_FixedSplit`).
+REORTH_DROP = 1 / np.sqrt(2)
+
+
+def _free_design(lam: np.ndarray, omega: np.ndarray, quantity: str):
+    """Column-scaled real design of the pole columns, ``[Re G; Im G] / s`` (Fortran order).
+
+    ``G`` = the pole columns of :func:`basis` (``q (a + b)``, ``i q (a - b)``), written
+    into one real array (``Re(i z) = -Im z``, ``Im(i z) = Re z``) and scaled to unit column
+    norms ``s``.
+
+    Returns
+    -------
+    X : ndarray, shape (2 n_freq, 2 m), Fortran order
+    s : ndarray, shape (2 m,)
+    """
+    n, m = omega.size, lam.size
+    iw = 1j * omega[:, None]
+    a = 1.0 / (iw - lam[None, :])
+    b = 1.0 / (iw - np.conj(lam)[None, :])
+    u, v = a + b, a - b
+    if QUANTITIES[quantity]:
+        q = _q(omega, quantity)[:, None]
+        u, v = q * u, q * v
+    X = np.empty((2 * n, 2 * m), order="F")
+    X[:n, :m], X[n:, :m], X[:n, m:], X[n:, m:] = u.real, u.imag, -v.imag, v.real
+    s = np.sqrt(np.einsum("ij,ij->j", X, X))
+    s[s == 0] = 1.0
+    X /= s
+    return X, s
+
+
+#: Rows per block of the residual in :class:`_FixedSplit` (1024 x 180 doubles: 1.5 MB).
+COST_BLOCK_ROWS = 1024
+
+
+class _Evaluation(dict):
+    """One evaluation of :class:`_FixedSplit`: ``r`` (the residual, 2 n_freq x n_cols) is
+    formed only when asked for."""
+
+    def __missing__(self, key):
+        if key != "r":
+            raise KeyError(key)
+        r = self["Q"][0] @ self["b"]
+        np.subtract(self["rf"], r, out=r)
+        self["r"] = r
+        return r
+
+
 class _FixedSplit:
     """Variable-projection residual with the fixed part of the basis factored once.
 
     The basis is ``[P_x, P_f]``: the columns of the free poles, and the fixed ones (fixed
     poles, mass line, stiffness polynomial), column-scaled, real stacked. ``P_f = Q_f R_f``
     and the projected data ``r_f = (I - Q_f Q_f^T) Y`` are computed once; each evaluation
-    orthogonalises only the free columns against ``Q_f`` (block classical Gram-Schmidt, twice:
-    "twice is enough", Giraud, Langou, Rozloznik & van den Eshof, Numer. Math. 101, 2005) and
+    orthogonalises only the free columns against ``Q_f`` (block classical Gram-Schmidt, a
+    second time for the columns that lost more than ``1 - REORTH_DROP`` of their norm: "twice
+    is enough", Giraud, Langou, Rozloznik & van den Eshof, Numer. Math. 101, 2005) and
     factors them (:func:`fbslab.modal.varpro.orthonormal_factor`): ``X = (I - Q_f Q_f^T) P_x =
     Q_x R_x``, ``r = r_f - Q_x Q_x^T r_f`` and, by the Frisch-Waugh-Lovell theorem, the
     coefficients of the free columns ``R_x^-1 Q_x^T r_f`` are those of the joint
     least-squares solution. ``[Q_x, Q_f]`` spans the same space as the factor of the whole
     basis, so the residual is the same to round-off, at the cost of ``2 m`` columns instead
-    of ``2 m + p_f``.
+    of ``2 m + p_f``. ``Q`` is returned as the blocks ``(Q_x, Q_f)``, never concatenated
+    (:func:`normal_equations` takes either form).
     """
 
     def __init__(self, fixed, omega, Yw, quantity, lower, n_upper):
@@ -885,23 +1284,43 @@ class _FixedSplit:
             return self.cache
         m = x.size // 2
         lam = (x[:m] + 1j * x[m:]) * scale
-        Gx = basis(lam, self.omega, self.quantity, False, 0)
-        Px = np.concatenate([Gx.real, Gx.imag], axis=0)
-        s = np.linalg.norm(Px, axis=0)
-        s[s == 0] = 1.0
-        X = Px / s
+        X, s = _free_design(lam, self.omega, self.quantity)
         Qf = self.Qf
         if Qf.shape[1]:
+            # block Gram-Schmidt against Q_f, a second time only for the columns that lost
+            # more than REORTH_DROP of their norm (Kahan's "twice is enough" criterion:
+            # Parlett, The Symmetric Eigenvalue Problem, 1980, sec. 6-9; for blocks, Giraud,
+            # Langou, Rozloznik & van den Eshof, Numer. Math. 101, 2005): a column kept at
+            # norm >= REORTH_DROP is orthogonal to Q_f to O(eps / REORTH_DROP)
             X -= Qf @ (Qf.T @ X)
-            X -= Qf @ (Qf.T @ X)
+            again = np.sqrt(np.einsum("ij,ij->j", X, X)) < REORTH_DROP  # unit columns before
+            if again.any():
+                Xa = X[:, again]
+                X[:, again] = Xa - Qf @ (Qf.T @ Xa)
         Qx, Rx, _ = orthonormal_factor(X)
         b = Qx.T @ self.rf
-        r = self.rf - Qx @ b
+        # the cost from the residual formed block by block (each block in cache, never the
+        # whole (2 n_freq, n_cols) array): the same sums, no cancellation of ||r_f||^2
+        ss = 0.0
+        for i in range(0, self.rf.shape[0], COST_BLOCK_ROWS):  # blocks of lines, not lines
+            rb = Qx[i:i + COST_BLOCK_ROWS] @ b
+            np.subtract(self.rf[i:i + COST_BLOCK_ROWS], rb, out=rb)
+            rv = rb.reshape(-1)
+            ss += float(rv @ rv)
         cx = np.linalg.lstsq(Rx, b, rcond=None)[0] / s[:, None]
-        self.cache = {"key": key, "lam": lam, "Cg": np.stack([cx[:m], cx[m:]]),
-                      "Q": np.concatenate([Qx, Qf], axis=1), "r": r,
-                      "cost": 0.5 * float(np.sum(r * r))}
+        self.cache = _Evaluation(key=key, lam=lam, Cg=np.stack([cx[:m], cx[m:]]), Q=(Qx, Qf),
+                                 b=b, rf=self.rf, cost=0.5 * ss)
         return self.cache
+
+    def residual_times(self, e):
+        """``r Cg^T`` of the evaluation ``e`` (:func:`normal_equations`' ``rC``) without the
+        residual: ``r_f Cg^T - Q_x (b Cg^T)``, ``b = Q_x^T r_f`` (the difference is the
+        residual's, of noise size: its error is ``O(eps ||r_f|| ||Cg||)``, about ``1e-9`` of
+        the gradient's noise level on the benchmark file)."""
+        CgT = e["Cg"].reshape(-1, e["b"].shape[1]).T  # (n_cols, 2 m)
+        rC = self.rf @ CgT
+        rC -= e["Q"][0] @ (e["b"] @ CgT)
+        return rC
 
 
 def _levenberg_marquardt(x0, lo, hi, fixed, omega, Yw, quantity, lower, n_upper, scale,
@@ -940,7 +1359,8 @@ def _levenberg_marquardt(x0, lo, hi, fixed, omega, Yw, quantity, lower, n_upper,
     def normal(U, active):
         x = to_x(U[0])
         e = evaluate(x)
-        A, g = normal_equations(e["lam"], e["Cg"], e["Q"], e["r"], omega, quantity, scale)
+        A, g = normal_equations(e["lam"], e["Cg"], e["Q"], None, omega, quantity, scale,
+                                rC=ev.residual_times(e))
         t = np.concatenate([x[:m], np.ones(m)])  # d x / d u
         return (A * np.outer(t, t))[None], (g * t)[None]
 
@@ -969,7 +1389,8 @@ def _levenberg_marquardt(x0, lo, hi, fixed, omega, Yw, quantity, lower, n_upper,
     status = {"statistical": "converged", "rtol": "converged", "xtol": "converged",
               "stopped": "pole on bound"}.get(res.status, res.status)
     return x, {"nfev": res.nfev, "iterations": res.iterations, "cost_start": cost0,
-               "status": status, "stop": res.status, "step_std": res.step_std}
+               "status": status, "stop": res.status, "step_std": res.step_std,
+               "pinned": count >= (pinned if pinned is not None else count.max() + 1)}
 
 
 def synthesise(

@@ -44,7 +44,7 @@ from scipy.cluster.hierarchy import fcluster, linkage
 
 from ..errors import FitError, ValidationError
 from .evidence import EVIDENCE_ALPHA, drop_unevident
-from .lsfd import PSEUDO_SIGNIFICANCE, drop_insignificant, lsfd
+from .lsfd import PSEUDO_SIGNIFICANCE, drop_insignificant, lsfd_normal
 from .poles import LSCFPoles, PoleArray
 
 __all__ = ["PickerOptions", "Cluster", "StabilisationResult", "pick_poles", "STATUS"]
@@ -338,7 +338,8 @@ def _cluster(f: np.ndarray, z: np.ndarray, order: np.ndarray, vec: np.ndarray | 
     D = np.hypot((lf[:, None] - lf[None, :]) / opt.cluster_freq,
                  (lz[:, None] - lz[None, :]) / opt.cluster_damping)
     if vec is not None:
-        D = D + (1 - _mac_matrix(vec, vec)) / MAC_SCALE
+        # (a MAC of two identical vectors may round above 1: never a negative distance)
+        D = D + np.maximum(1 - _mac_matrix(vec, vec), 0.0) / MAC_SCALE
     np.fill_diagonal(D, 0.0)
     D = 0.5 * (D + D.T)
     labels = fcluster(linkage(squareform(D, checks=False), method="average"), t=1.0,
@@ -507,11 +508,13 @@ def pick_poles(
             consistent = sf.copy()
             consistent[match[sf]] = True
             vec = np.zeros((n, Hw.shape[1]), complex)
-            for o in range(1, lscf.max_order + 1):
-                idx = np.flatnonzero((order == o) & consistent)
-                if idx.size:
-                    R, _, _, _ = lsfd(pole[idx], omega, Hw, quantity, lower, n_upper)
-                    vec[idx] = R.T
+            groups = [g for g in (np.flatnonzero((order == o) & consistent)  # model orders
+                                  for o in range(1, lscf.max_order + 1)) if g.size]
+            # one LSFD per order on closed-form normal equations (fbslab.modal.lsfd.lsfd_normal:
+            # the QR LSFD where it is ill-conditioned), the data products shared
+            for idx, (R, _, _, _) in zip(groups, lsfd_normal([pole[g] for g in groups], omega,
+                                                             Hw, quantity, lower, n_upper)):
+                vec[idx] = R.T
         k = np.flatnonzero(sf)
         mac[k] = _mac(vec[k], vec[match[k]])
         sv = np.where(sf, mac > opt.min_mac, False)

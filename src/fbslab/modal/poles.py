@@ -29,6 +29,23 @@ checked in its source (sdypy-EMA 0.31) and guarded here:
 Model order here is the number of complex-conjugate pole pairs of the denominator: sdypy's
 ``all_poles[k]`` holds the ``2 (k + 1)`` roots of the order-``2 (k + 1)`` polynomial, so
 ``order = k + 1``.
+
+The same estimator, every order from one factorisation
+------------------------------------------------------
+``engine="fbslab"`` (the default) computes the poles sdypy-EMA's ``_get_poles_lscf`` computes,
+from the same FFT-built Toeplitz blocks ``R``, ``S_c``, ``T`` (Verboven 2002, eq. 5.26), but
+without its per-order inverse and loop over the FRF columns. The reduced normal matrix of the
+polynomial order ``j`` is ``D_j = T_j - sum_c S_c,j^T R_j^-1 S_c,j`` over the leading
+``(j + 1)`` blocks. With ``R = L L^T`` (Cholesky), the factor of a leading block of ``R`` is
+the leading block of ``L``, and ``L`` lower triangular makes row ``q`` of ``W_c = L^-1 S_c``
+depend on the rows ``<= q`` of ``S_c`` only, so ``S_c,j^T R_j^-1 S_c,j = W_c[:j+1, :j+1]^T
+W_c[:j+1, :j+1]``: a running sum of ``sum_c`` outer products of the rows of ``W_c`` gives
+every order (the same identity as in :mod:`fbslab.modal.plscf`). One triangular solve and
+``O(n^2 n_cols)`` work for all orders instead of ``n/2`` inverses and ``n n_cols / 2``
+products of ``n x n`` matrices. The denominator coefficients and the roots
+(``numpy.roots``, as in sdypy-EMA) follow per order. It agrees with ``engine="sdypy"`` to
+round-off amplified by the conditioning of ``D_j`` and of the polynomial roots
+(``tests/test_picker_speed.py``); ``engine="sdypy"`` runs sdypy-EMA itself, the cross-check.
 """
 
 from __future__ import annotations
@@ -37,6 +54,7 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg as sla
 
 from ..errors import FitError
 from ..models.lumped import pole_damping, pole_frequency_hz
@@ -121,6 +139,7 @@ def lscf_poles(
     max_order: int,
     quantity: str = "receptance",
     zoom: bool = True,
+    engine: str = "fbslab",
 ) -> LSCFPoles:
     """LSCF poles for model orders 1 .. ``max_order`` over the band given by ``freq``.
 
@@ -137,34 +156,108 @@ def lscf_poles(
         Passed as ``frf_form`` (LSCF itself does not use it).
     zoom : bool
         Shift a band far from 0 Hz down before the LSCF (see the module docstring).
+    engine : {"fbslab", "sdypy"}
+        "fbslab": sdypy-EMA's estimator computed for all orders from one factorisation
+        (module docstring); "sdypy": sdypy-EMA's ``Model.get_poles`` itself (cross-check).
 
     Returns
     -------
     LSCFPoles
         Poles with ``Im > 0`` after the shift back (unshifted frequency axis).
     """
-    from sdypy import EMA
-
+    if engine not in ("fbslab", "sdypy"):
+        raise FitError(f"lscf_poles: engine must be 'fbslab' or 'sdypy', got {engine!r}")
     df = check_grid(freq)
     gap = max(1, int(round(ZOOM_GAP * freq.size)))
     k0 = int(round(freq[0] / df)) - gap if zoom else 0
     f0 = max(k0, 0) * df
     fz = freq - f0
-    f_ext = np.append(fz, fz[-1] + df)
-    H_ext = np.vstack([H2d, np.zeros((1, H2d.shape[1]), complex)]).T  # (n_cols, n_freq + 1)
-    model = EMA.Model(frf=H_ext, freq=f_ext, lower=float(fz[0]), upper=float(f_ext[-1]),
-                      pol_order_high=int(max_order), frf_form=quantity)
-    if model.freq.size != freq.size:  # pragma: no cover - guards the sacrificial-line trick
-        raise FitError("sdypy-EMA did not keep the band lines as expected")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        model.get_poles(method="lscf", show_progress=False)
+    all_poles = None
+    if engine == "fbslab":
+        try:
+            all_poles = _lscf_all_orders(fz, df, H2d, int(max_order))
+        except np.linalg.LinAlgError:
+            # R not positive definite in floating point: the lines cover a short arc of the
+            # unit circle (zoom=False on a band far from 0 Hz, the pitfall zoom avoids);
+            # sdypy-EMA's own arithmetic (an explicit inverse) then gives its poles
+            all_poles = None
+    if all_poles is None:
+        all_poles = _sdypy_all_orders(fz, df, H2d, int(max_order), quantity)
     orders, poles = [], []
     n_roots = 0
-    for k, p in enumerate(model.all_poles):
+    for k, p in enumerate(all_poles):
         p = np.asarray(p, complex) + 2j * np.pi * f0
         n_roots += p.size
         keep = np.isfinite(p) & (p.imag > 0)
         poles.append(p[keep])
         orders.append(np.full(int(keep.sum()), k + 1))
     return LSCFPoles(np.concatenate(orders), np.concatenate(poles), int(max_order), n_roots)
+
+
+def _sdypy_all_orders(fz: np.ndarray, df: float, H2d: np.ndarray, max_order: int,
+                      quantity: str) -> list[np.ndarray]:
+    """sdypy-EMA's ``all_poles`` (roots of orders 1 .. max_order) on the shifted band."""
+    from sdypy import EMA
+
+    f_ext = np.append(fz, fz[-1] + df)
+    H_ext = np.vstack([H2d, np.zeros((1, H2d.shape[1]), complex)]).T  # (n_cols, n_freq + 1)
+    model = EMA.Model(frf=H_ext, freq=f_ext, lower=float(fz[0]), upper=float(f_ext[-1]),
+                      pol_order_high=int(max_order), frf_form=quantity)
+    if model.freq.size != fz.size:  # pragma: no cover - guards the sacrificial-line trick
+        raise FitError("sdypy-EMA did not keep the band lines as expected")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model.get_poles(method="lscf", show_progress=False)
+    return list(model.all_poles)
+
+
+def _lscf_all_orders(fz: np.ndarray, df: float, H2d: np.ndarray, max_order: int,
+                     systems: list | None = None) -> list[np.ndarray]:
+    """The roots sdypy-EMA's ``_get_poles_lscf`` gives for the band lines ``fz`` (shifted,
+    multiples of ``df``) and FRF columns ``H2d`` (n_f, n_cols), orders 1 .. ``max_order``,
+    from one Cholesky factorisation (module docstring).
+
+    The data as sdypy-EMA sees them: lines ``0, df, .., fz[-1]`` (zeros below the band; the
+    last band line is the Nyquist line, ``dt = 1 / (2 fz[-1])``), two-sided sums by the
+    inverse real FFT, the band's first line ``lower``. ``systems``, if given, receives
+    ``(D_j, a_j, dt)`` per order (reduced normal matrix, denominator coefficients ``a_0 ..
+    a_(j-1)`` of the monic polynomial, sampling time): what the tests bound the agreement
+    with sdypy-EMA by.
+    """
+    n_f, n_c = H2d.shape
+    k_lo = int(round(fz[0] / df))
+    n_bins = k_lo + n_f  # lines 0 .. fz[-1]
+    nfft = 2 * (n_bins - 1)
+    dt = 1.0 / (2.0 * float(fz[-1]))
+    n = 2 * max_order
+    X = np.zeros((n_c, n_bins), complex)
+    X[:, k_lo:] = H2d.T
+    d_s = np.arange(-n, n + 1)
+    # two-sided sums sum_k x_k exp(i pi k d / (n_bins - 1)) over the band lines, by irfft
+    sk = -np.fft.irfft(X, n=nfft)[:, d_s] * nfft  # (n_c, 2 n + 1), lags -n..n
+    t = (np.fft.irfft(np.abs(X) ** 2, n=nfft)[:, : n + 1] * nfft).sum(axis=0)
+    ones = np.zeros(n_bins)
+    ones[k_lo:] = 1.0
+    r = np.fft.irfft(ones, n=nfft)[: n + 1] * nfft
+    lag = np.arange(n + 1)[:, None] - np.arange(n + 1)[None, :]  # a - b
+    R = r[np.abs(lag)]
+    T = t[np.abs(lag)]
+    S = sk[:, lag + n]  # S_c[a, b] = sk_c(a - b)
+    L = np.linalg.cholesky(R)
+    W = sla.solve_triangular(L, S.transpose(1, 0, 2).reshape(n + 1, -1), lower=True)
+    W = W.reshape(n + 1, n_c, n + 1)  # [q, c, b]: row q of L^-1 S_c
+    K = np.zeros((n + 1, n + 1))
+    out = []
+    q = 0
+    for j in range(2, n + 1, 2):  # polynomial orders (not lines)
+        rows = W[q: j + 1].reshape(-1, n + 1)
+        K += rows.T @ rows
+        q = j + 1
+        D = T[: j + 1, : j + 1] - K[: j + 1, : j + 1]
+        a = np.linalg.solve(-D[:j, :j], D[:j, j])
+        sr = np.roots(np.append(a, 1.0)[::-1])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out.append(-np.log(sr) / dt)
+        if systems is not None:
+            systems.append((D, a, dt))
+    return out

@@ -19,7 +19,8 @@ matrix products and triangular solves only. ``Q1 = P R1^-1`` spans the range of 
 with ``||dP|| = O(eps ||P||)`` whatever the error of ``R1`` (each row is a backward-stable
 triangular solve, and ``||Q1|| ~ 1``), so the projection is as accurate as Householder's; the
 orthogonality error of ``Q1`` is ``O(eps cond(P)^2)`` and the second pass brings it to
-``O(eps)`` when ``eps cond(P)^2 << 1`` (ETNA 2015, Theorem 3.3). Beyond ``COND_MAX``, or if a
+``O(eps)`` when ``eps cond(P)^2 << 1`` (ETNA 2015, Theorem 3.3). (The second pass multiplies by
+``R2^-1``, known to ``O(eps)`` since ``cond(R2) <= 1 + ORTH_MAX``.) Beyond ``COND_MAX``, or if a
 Cholesky factorisation fails, or ``R2`` shows that the first pass lost orthogonality beyond
 repair, Householder QR (``numpy.linalg.qr``) is used instead.
 """
@@ -27,7 +28,7 @@ repair, Householder QR (``numpy.linalg.qr``) is used instead.
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import blas
+from scipy.linalg import blas, solve_triangular
 
 __all__ = ["orthonormal_factor", "COND_MAX"]
 
@@ -87,5 +88,9 @@ def orthonormal_factor(P: np.ndarray) -> tuple[np.ndarray, np.ndarray, str]:
     if s2[0] / s2[-1] - 1 > ORTH_MAX:
         return _householder(P)
     R2 = np.ascontiguousarray(L2.T)
-    Q = blas.dtrsm(1.0, R2, Q1, side=1, lower=0, overwrite_b=1)
+    # second pass by the explicit inverse (a matrix product, faster than trsm on one thread):
+    # cond(R2) <= 1 + ORTH_MAX, so R2^-1 is known to O(eps) and Q1 R2^-1 is as accurate
+    # (O(p eps)) as the triangular solve
+    R2inv = solve_triangular(R2, np.eye(p), lower=False)
+    Q = Q1 @ R2inv
     return Q, R2 @ R1, "cholesky-qr2"
