@@ -32,7 +32,8 @@ computes the noise-free part of the same budget by a cheap path (fbslab.vpt.budg
 (seeds ``1+10i, 2+10i, 3+10i``; the main job's measurement, joint identification and geometric
 propagation, ``pipeline.stage_geometric_uncertainty``, no fit): for each, the k error over the
 noise-only and over the total (noise and stated geometry) standard error; the fraction with
-``|z| <= 2`` (95 % expected for a Gaussian error bar); the one-step joint inertance over its
+``|z| <= 2`` (95 % expected for a Gaussian error bar), the same for c (with its mean error
+and the ratio of its scatter to its stated total std); the one-step joint inertance over its
 noise-only and total standard deviation, and the share declared identifiable with the verdicts
 judged against noise only and against noise and geometry (``fbslab.joint.geometric_verdicts``).
 ``--joint-mass M`` gives the joint an inertance M (kg m^2), measured by the virtual point too,
@@ -56,6 +57,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 import numpy as np  # noqa: E402
+from scipy import stats  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -185,10 +187,13 @@ def geometric_k_spread(vs, geo, results, pairs, ia, ib, n_draws: int, method: st
         subs = []
         for h, iface in (("A", ia), ("B", ib)):
             r = vpt.reconstruct(results[h].raw, [vs.hubs[h]], [lay[h]],
+                                mounts=None if results[h].mounts is None else [results[h].mounts[h]],
                                 decouple_sensor_mass=bool(results[h].frf.provenance["vpt"]
                                                           ["sensor_mass_decoupled"]))
             subs.append(r.frf.select(iface, iface))
+        mab = results["AB"].mounts
         rab = vpt.reconstruct(results["AB"].raw, [vs.hubs["A"], vs.hubs["B"]], [lay["A"], lay["B"]],
+                              mounts=None if mab is None else [mab["A"], mab["B"]],
                               decouple_sensor_mass=bool(results["A"].frf.provenance["vpt"]
                                                         ["sensor_mass_decoupled"]))
         est = jmod.identify_joint(rab.frf.select(ia + ib, ia + ib), subs, pairs, method=method)
@@ -227,13 +232,17 @@ def coverage(n: int, extra: dict, joint_mass: float = 0.0) -> int:
     noise and geometry (``fbslab.joint.geometric_verdicts``)."""
     print(f"# joint error-bar coverage -- {machine()}")
     print("| seeds | k err % | std noise % | std geometry % | z noise | z total | m z noise | "
-          "m z total | m p total | k shift / std | identifiable (noise only) | identifiable |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "m z total | m p total | k shift / std | identifiable (noise only) | identifiable | "
+          "c err % | c std noise % | c std geometry % | c z noise | c z total | "
+          "k std mounts % | c std mounts % |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     base = pipeline.setup(extra or None)
     m = pipeline.stage_models(base)
     if joint_mass:
         _with_joint_mass(joint_mass)
     zt, zn, idn, idt = [], [], [], []
+    czt, czn, cerr, cstd = [], [], [], []
+    t0, c0 = time.perf_counter(), time.process_time()
     for i in range(n):
         cfg = {**extra, "seeds": {"A": 1 + 10 * i, "B": 2 + 10 * i, "AB": 3 + 10 * i}}
         s = pipeline.setup(cfg)
@@ -250,18 +259,38 @@ def coverage(n: int, extra: dict, joint_mass: float = 0.0) -> int:
         zt.append(p["k_z"])
         mz = (v.inertance_estimate / v.inertance_std
               if v.inertance_estimate is not None and v.inertance_std else float("nan"))
+        czn.append((p["c"] - p["c_true"]) / p["c_std_noise"])
+        czt.append((p["c"] - p["c_true"]) / p["c_std"])
+        cerr.append((p["c"] - p["c_true"]) / p["c_true"])
+        cstd.append(p["c_std"] / p["c_true"])
         print(f"| {1 + 10 * i},{2 + 10 * i},{3 + 10 * i} | {p['k_error_pct']:+.3f} | "
               f"{100 * p['k_std_noise'] / p['k_true']:.3f} | "
               f"{100 * p['k_std_geometry'] / p['k_true']:.3f} | {zn[-1]:+.2f} | {zt[-1]:+.2f} | "
               f"{mz:+.2f} | {g.get('inertance_z') or float('nan'):+.2f} | "
               f"{g.get('inertance_p') or float('nan'):.2g} | "
               f"{g.get('k_shift_in_std') or float('nan'):.2f} | {noise_only} | "
-              f"{p['identifiable']} |", flush=True)
+              f"{p['identifiable']} | {100 * cerr[-1]:+.3f} | "
+              f"{100 * p['c_std_noise'] / p['c_true']:.3f} | "
+              f"{100 * p['c_std_geometry'] / p['c_true']:.3f} | {czn[-1]:+.2f} | {czt[-1]:+.2f} | "
+              f"{100 * p.get('k_std_mounts', float('nan')) / p['k_true']:.3f} | "
+              f"{100 * p.get('c_std_mounts', float('nan')) / p['c_true']:.3f} |", flush=True)
     zt_a, zn_a = np.abs(zt), np.abs(zn)
     print(f"# |z| <= 2: total {np.mean(zt_a <= 2):.0%} (RMS z {np.sqrt(np.mean(np.square(zt))):.2f}),"
           f" noise only {np.mean(zn_a <= 2):.0%} (RMS z {np.sqrt(np.mean(np.square(zn))):.2f})")
     print(f"# identifiable: {np.mean(idt):.0%} judged against noise and geometry, "
           f"{np.mean(idn):.0%} against noise only")
+    czt_a, czn_a = np.abs(czt), np.abs(czn)
+    # the scatter of c over its stated total std: for right error bars (n-1) ratio^2 is about
+    # chi-square(n-1) (Gaussian errors), its 2.5 and 97.5 % points are printed with it
+    ratio = float(np.std(cerr, ddof=1) / np.sqrt(np.mean(np.square(cstd))))
+    lo, hi = (float(np.sqrt(stats.chi2.ppf(q, n - 1) / (n - 1))) for q in (0.025, 0.975))
+    print(f"# c |z| <= 2: total {np.mean(czt_a <= 2):.0%} (RMS z "
+          f"{np.sqrt(np.mean(np.square(czt))):.2f}), noise only {np.mean(czn_a <= 2):.0%} (RMS z "
+          f"{np.sqrt(np.mean(np.square(czn))):.2f}); mean error {100 * np.mean(cerr):+.3f} % "
+          f"(+- {100 * np.std(cerr, ddof=1) / np.sqrt(n):.3f}), scatter / stated total std "
+          f"{ratio:.2f} (95 % range for right error bars {lo:.2f}-{hi:.2f})")
+    print(f"# {n} seed sets: {time.perf_counter() - t0:.0f} s wall, "
+          f"{time.process_time() - c0:.0f} s CPU")
     return 0
 
 

@@ -99,7 +99,7 @@ def test_aggregate_coverage_of_the_total_and_of_the_noise_part():
     for i, (k, ident) in enumerate([(101.0, True), (97.0, True), (105.0, False)]):
         r = _fake_result(i, k, math.sqrt(5.0), 1.0)
         r["row"].update({f"{tag}.k_std_noise": 1.0, f"{tag}.k_std_geometry": 2.0,
-                         f"{tag}.identifiable": ident})
+                         f"{tag}.k_std_mounts": 0.5 + i, f"{tag}.identifiable": ident})
         results[i] = r
     s = mc.aggregate(mc.McResult(mcc, 3, results, "test"))
     pair = s["joint"]["pairs"][0]
@@ -107,6 +107,8 @@ def test_aggregate_coverage_of_the_total_and_of_the_noise_part():
     assert pair["k"]["coverage_2std_noise_only"] == pytest.approx(1 / 3, rel=1e-15)
     assert pair["k"]["runs_with_geometry"] == 3 and pair["c"]["runs_with_geometry"] == 0
     assert pair["k"]["std_geometry_pct"]["p50"] == pytest.approx(2.0, rel=1e-15)
+    assert pair["k"]["std_mounts_pct"]["p50"] == pytest.approx(1.5, rel=1e-15)  # of 0.5, 1.5, 2.5
+    assert pair["c"]["std_mounts_pct"]["n"] == 0
     assert pair["identifiable_share"] == pytest.approx(2 / 3, rel=1e-15)
     report = mc._report(mc.McResult(mcc, 3, results, "test"), s, {"histograms": "h.png"})
     assert "noise part" in report and "67 %" in report

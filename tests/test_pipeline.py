@@ -132,8 +132,9 @@ def test_default_virtual_point_run_meets_the_targets_with_error_bars_that_cover(
     assert geo["draws"] == DEFAULT_CONFIG["vpt"]["draws"] and geo["failed"] == 0
     for p in summary["joint"]["pairs"]:
         assert abs(p["k_error_pct"]) <= 5.0
-        assert p["k_std"] == pytest.approx(np.hypot(p["k_std_noise"], p["k_std_geometry"]),
-                                           rel=1e-12)
+        assert p["k_std"] == pytest.approx(np.sqrt(p["k_std_noise"]**2 + p["k_std_geometry"]**2
+                                                   + p.get("k_std_mounts", 0.0)**2), rel=1e-12)
+        assert p["k_std_mounts"] > 0  # the default bench states its mount scatter
         assert p["k_std_geometry"] > 0 and p["k_std_noise"] > 0
         assert abs(p["k"] - p["k_true"]) <= 2 * p["k_std"], p
         assert p["k_z"] == pytest.approx((p["k"] - p["k_true"]) / p["k_std"])
@@ -274,9 +275,11 @@ def test_virtual_point_run_reports_its_consistency(tmp_path):
     # the bench (0.5 mm, 1 deg scatter) is seen by the consistency indicators ...
     assert not all(c["consistent"] for kinds in hubs.values() for c in kinds.values())
     # ... and the joint either covers the truth within 2 std or says it cannot be trusted
+    # (not identifiable, or its model and noise do not explain the data: chi-square)
+    adequate = (r.summary["joint"].get("adequacy") or {}).get("adequate")
     for p in r.summary["joint"]["pairs"]:
         covered = abs(p["k"] - p["k_true"]) <= 2 * p["k_std"]
-        assert covered or p.get("identifiable") is False
+        assert covered or p.get("identifiable") is False or adequate is False
     report = pipeline.render(r, tmp_path / "out")
     text = report.read_text()
     assert "Virtual point" in text and (tmp_path / "out/figures/vpt_layout.png").is_file()

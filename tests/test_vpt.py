@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import dataclasses
+import warnings
 
 import numpy as np
 import pytest
 
 from fbslab import vpt
-from fbslab.errors import ConfigError, ValidationError
+from fbslab.errors import ConfigError, IllConditionedWarning, ValidationError
 from fbslab.models import reducer
 from fbslab.virtual import RelativeRMSNoise, frequency_grid, measure
 from fbslab.vpt.geometry import Impact, Layout, Sensor, ring_layout
@@ -308,6 +309,87 @@ def _decoupling_cond(model, hubs, layouts) -> float:
                1.0)
 
 
+def _bench_cond(model, hubs, layouts, errors) -> float:
+    """Largest condition number over the lines of the bench model's dynamic stiffness (the
+    round-off of its exact FRFs, relative)."""
+    bm, _ = vpt.bench.bench_model(model, hubs, layouts, errors, 0)
+    w = (2 * np.pi * FREQ)[:, None, None]
+    Z = bm.K[None] + 1j * w * bm.C[None] - w**2 * bm.M[None]
+    return float(np.linalg.cond(Z).max())
+
+
+@pytest.mark.parametrize("side", ["A", "B"])
+def test_nominal_mounts_are_corrected_exactly(setup, models, side):
+    """Mounts at exactly their nominal resonance: the channels divided by the base-excitation
+    transmissibility and the dynamic sensor mass m T(omega) decoupled give the rigid-mount
+    reconstruction (and the unloaded FRFs) to round-off; uncorrected, they do not."""
+    _, A, B = models
+    model, ins = (A, A_INPUTS) if side == "A" else (B, B_INPUTS)
+    hubs, lays = [setup.hubs[side]], [setup.layouts[side]]
+    kw = dict(hubs=hubs, layouts=lays, return_result=True)
+    flex = vpt.BenchErrors(flexibility_hz=40e3, flexibility_scatter=0.0)
+    res = vpt.measure_interface(model, FREQ, model.labels, ins, errors=flex, **kw)
+    raw = vpt.measure_interface(model, FREQ, model.labels, ins, errors=flex,
+                                correct_mounts=False, **kw)
+    rigid = vpt.measure_interface(model, FREQ, model.labels, ins,
+                                  errors=vpt.BenchErrors(mass_loading=True), **kw)
+    ref = model.frf(FREQ, model.labels, ins).data
+    L = setup.hubs[side].radius
+    assert res.mounts is not None and raw.mounts is None
+    np.testing.assert_array_equal(res.mounts[side], 40e3)
+    # the bound: the VPT's round-off times the decoupling's conditioning, plus the round-off
+    # of the two exact bench FRFs (eps times the dynamic stiffness' condition, each)
+    tol = (_tolerance(res, side) * _decoupling_cond(model, hubs, lays)
+           + 8 * EPS * (_bench_cond(model, hubs, lays, flex)
+                        + _bench_cond(model, hubs, lays, vpt.BenchErrors(mass_loading=True))))
+    assert tol < 1e-8
+    assert _scaled_error(res.frf.data, rigid.frf.data, model.labels, ins, L) <= tol
+    assert _scaled_error(res.frf.data, ref, model.labels, ins, L) <= tol
+    # the uncorrected mount is far above that bound (the test can fail): (f / f_mount)^2 ~ 1e-4
+    assert _scaled_error(raw.frf.data, rigid.frf.data, model.labels, ins, L) > 1e3 * tol
+    # and reconstruct() with the same nominal mounts reproduces the bench's reduction
+    again = vpt.reconstruct(res.raw, hubs, lays, decouple_sensor_mass=True, mounts=[40e3])
+    np.testing.assert_array_equal(again.frf.block(model.labels, ins), res.frf.data)
+
+
+def test_scattered_mounts_known_per_sensor_are_corrected_exactly(setup, models):
+    """Each sensor on its own (scattered) mount: given the true resonances, reconstruct()
+    removes them to round-off; corrected by the nominal one only, the scatter is left."""
+    _, A, _ = models
+    hubs, lays = [setup.hubs["A"]], [setup.layouts["A"]]
+    flex = vpt.BenchErrors(flexibility_hz=40e3, flexibility_scatter=0.2)
+    res = vpt.measure_interface(A, FREQ, A.labels, A_INPUTS, hubs=hubs, layouts=lays,
+                                errors=flex, seed=5, return_result=True)
+    f_true = res.local_hz["A"]
+    assert np.ptp(np.log(f_true)) > 0.1  # really scattered
+    exact = vpt.reconstruct(res.raw, hubs, lays, decouple_sensor_mass=True, mounts=[f_true])
+    ref = A.frf(FREQ, A.labels, A_INPUTS).data
+    L = setup.hubs["A"].radius
+    tol = (_tolerance(res, "A") * _decoupling_cond(A, hubs, lays)
+           + 8 * EPS * _bench_cond(A, hubs, lays, flex))
+    assert _scaled_error(exact.frf.block(A.labels, A_INPUTS), ref, A.labels, A_INPUTS, L) <= tol
+    assert _scaled_error(res.frf.data, ref, A.labels, A_INPUTS, L) > 1e3 * tol
+
+
+def test_mount_transmissibility_is_the_base_excited_oscillator():
+    """T = (k + i w c) / (k - w^2 m + i w c), against the 2x2 solve of the mass on its spring
+    (exact reference: the bench's own spring/damper/mass), and the dynamic mass m T."""
+    m, fn, zeta = 0.003, 40e3, vpt.bench.LOCAL_DAMPING
+    w = 2 * np.pi * np.array([0.0, 1e3, 3e4, 4e4, 6e4])
+    k = m * (2 * np.pi * fn) ** 2
+    c = 2 * zeta * np.sqrt(k * m)
+    T = vpt.mount_transmissibility(w, np.array([fn]), zeta)[:, 0]
+    s = (k + 1j * w * c) / (k + 1j * w * c - w**2 * m)  # m s'' = -(k + c d/dt)(s - u), u = 1
+    # the quotient's relative round-off grows like the amplification |T| near the pole
+    np.testing.assert_allclose(T, s, rtol=8 * EPS * np.abs(s).max())
+    assert T[0] == 1.0 and abs(T[3]) > 20  # static: rigid; at resonance ~ 1 / (2 zeta)
+    pos = np.array([[0.032, 0.0, 0.0], [0.0, 0.032, 0.0]])
+    Tm = vpt.mount_transmissibility(w, np.array([fn, fn]), zeta)
+    Md = vpt.mount_mass_matrix(pos, np.full(2, m), Tm)
+    np.testing.assert_allclose(Md, T[:, None, None] * vpt.sensor_mass_matrix(pos, np.full(2, m)),
+                               rtol=1e-15, atol=1e-20)
+
+
 def test_decouple_mass_formula_against_inverse():
     """Woodbury form == (Y'^-1 + w^2 M)^-1 on the hub block."""
     rng = np.random.default_rng(0)
@@ -370,7 +452,8 @@ def test_reconstruct_from_raw_data_equals_measure_interface(setup, models):
     kw = dict(hubs=[setup.hubs["A"]], layouts=[setup.layouts["A"]])
     res = vpt.measure_interface(A, FREQ, A.labels, A_INPUTS, errors=setup.errors, seed=4,
                                 return_result=True, **kw)
-    again = vpt.reconstruct(res.raw, decouple_sensor_mass=True, **kw)
+    assert res.mounts is not None  # the default bench's mounts are corrected at nominal
+    again = vpt.reconstruct(res.raw, decouple_sensor_mass=True, mounts=[res.mounts["A"]], **kw)
     np.testing.assert_array_equal(again.frf.block(A.labels, A_INPUTS), res.frf.data)
     with pytest.raises(ValidationError, match="must begin with the channels"):
         vpt.reconstruct(res.raw.select(list(res.raw.outputs[1:])), **kw)
@@ -500,11 +583,141 @@ def test_geometric_spread(setup, models, budget_case):
     assert zero.failed == 0
     assert np.all(zero.k_std <= 100 * eps * np.abs(zero.k).max(axis=0))
     assert np.all(zero.c_std <= 100 * eps * np.abs(zero.c).max(axis=0))
+    assert zero.k_mounts is None and zero.k_std_mounts is None  # no mount scatter stated
     spread = vbudget.geometric_spread(res, setup.hubs, setup.layouts, e, pairs, **kw)
     assert spread.k.shape == (3, 1) and np.all(spread.k_std > 0)
     assert spread.k_std[0] < 0.05 * budget_case["k_true"][0]
+    # the stated mount scatter, drawn in the same draws (nominal geometry): its own part
+    assert spread.k_mounts.shape == spread.c_mounts.shape == (3, 1)
+    assert np.all(spread.k_std_mounts > 0) and np.all(spread.c_std_mounts > 0)
+    assert spread.k_std_mounts[0] < 0.01 * budget_case["k_true"][0]
+    # every draw is a different set of mounts, per test (A, B, AB each their own sensors)
+    d0 = vbudget.drawn_mounts(res["AB"], hubs, e, 10_000, "AB")
+    d1 = vbudget.drawn_mounts(res["A"], [setup.hubs["A"]], e, 10_000, "A")
+    assert not np.allclose(d0[0], d1[0]) and d0[0].shape == (len(setup.layouts["A"].sensors),)
+    assert vbudget.drawn_mounts(res["A"], [setup.hubs["A"]], e.replace(flexibility_scatter=0.0),
+                                10_000, "A") is None
     # a direct method makes no score test: no inertance per draw (NaN), the verdicts stay
     assert spread.m.shape == spread.m_all.shape == (3, 1) and np.isnan(spread.m).all()
     assert spread.residual_variance.shape == (3,)
     with pytest.raises(ValidationError, match="draws"):
         vbudget.geometric_spread(res, setup.hubs, setup.layouts, e, pairs, draws=1)
+
+
+# ------------------------------------------------------------------------- propagated noise
+def test_propagate_variance_equals_the_squared_jacobian():
+    """Exact references: without decoupling, ``sum_ck Tu_oc^2 V_ck Tf_ik^2`` by explicit loops;
+    with the mass decoupling, the variance from a unit variance on one raw entry is the squared
+    modulus of the derivative of the full (nonlinear) reconstruction with respect to that entry
+    (central differences: truncation O(h^2) ~ 1e-12 relative, round-off eps / h ~ 1e-10)."""
+    rng = np.random.default_rng(7)
+    nf, n_r, n_c, n_h = 3, 8, 10, 3
+    Tu = rng.standard_normal((n_h + 2, n_r))
+    Tf = rng.standard_normal((n_h + 2, n_c))
+    V = rng.uniform(0.5, 2.0, (nf, n_r, n_c))
+    ref = np.zeros((nf, n_h + 2, n_h + 2))
+    for o in range(n_h + 2):
+        for i in range(n_h + 2):
+            for c in range(n_r):
+                for k in range(n_c):
+                    ref[:, o, i] += Tu[o, c] ** 2 * V[:, c, k] * Tf[i, k] ** 2
+    np.testing.assert_allclose(vpt.propagate_variance(Tu, Tf, V), ref, rtol=1e-13)
+
+    H = rng.standard_normal((nf, n_r, n_c)) + 1j * rng.standard_normal((nf, n_r, n_c))
+    w = np.array([1.0, 2.0, 3.0])
+    M = np.diag([0.05, 0.03, 0.02])
+    idx = np.arange(n_h)
+
+    def rec(Hx):
+        return vpt.decouple_mass(Tu[None] @ Hx @ Tf.T[None], w, idx, idx, M)
+
+    Y = rec(H)
+    h = 1e-5
+    for c, k in [(0, 0), (3, 7), (7, 9), (5, 2)]:
+        E = np.zeros((nf, n_r, n_c))
+        E[:, c, k] = 1.0
+        dY = (rec(H + h * E) - rec(H - h * E)) / (2 * h)
+        got = vpt.propagate_variance(Tu, Tf, E, Y, w, idx, idx, M)
+        np.testing.assert_allclose(got, np.abs(dY) ** 2, rtol=1e-8,
+                                   atol=1e-8 * float(np.max(np.abs(dY) ** 2)))
+
+
+def test_propagated_noise_is_what_the_reconstructed_frfs_carry(setup, models):
+    """The noise the joint identification is given for a virtual-point FRF
+    (``noise_propagated``, read by fbslab.joint.noise_variance) against the noise the FRF
+    really carries (noisy minus noise-free reconstruction, 3 seeds, with the sensor masses
+    decoupled). Per entry, the sum of |noise|^2 over N seeds and L lines over its stated
+    expectation has mean 1 and relative std 1/sqrt(N L) = 3.1 % (Gamma(N L) for circular
+    Gaussian noise): the bound is 5 of those. The channel noise model applied to the
+    reconstructed FRFs themselves (the joint's weights before) is off by 0.06-1.9x here."""
+    from fbslab.joint import noise_variance
+
+    _, A, _ = models
+    freq = FREQ
+    ins = ["A.x2", "A.y2", "A.theta22", "A.x1"]
+    kw = dict(hubs=[setup.hubs["A"]], layouts=[setup.layouts["A"]])
+    noisy = vpt.BenchErrors(noise=RelativeRMSNoise(0.01), mass_loading=True)
+    exact = vpt.measure_interface(A, freq, ins, ins, errors=noisy.replace(noise=None), **kw)
+    err2, stated, old = 0.0, 0.0, 0.0
+    N = 3
+    for seed in range(N):
+        y = vpt.measure_interface(A, freq, ins, ins, errors=noisy, seed=seed, **kw)
+        v, info = noise_variance(y)
+        assert info["propagated"]["entries"] == len(ins) ** 2
+        err2 = err2 + np.sum(np.abs(y.data - exact.data) ** 2, axis=0)
+        stated = stated + np.sum(v, axis=0)
+        prov = y.provenance
+        del prov["noise_propagated"]
+        old = old + np.sum(noise_variance(y.with_data(y.data, prov))[0], axis=0)
+    ratio = err2 / stated
+    bound = 5.0 / np.sqrt(N * freq.size)
+    assert np.all(np.abs(ratio - 1) < bound), ratio
+    # the test can fail: the former weights are off by 0.06-1.9x on the hub block, differently
+    # per entry; only the directly measured entry (A.x1, A.x1) carries its own channel noise
+    r_old = err2 / old
+    assert np.max(r_old[:3, :3]) / np.min(r_old[:3, :3]) > 10
+    assert abs(r_old[3, 3] - 1) < bound
+
+
+def test_joint_error_bars_on_virtual_point_data(setup, models):
+    """The Kramer joint identified from virtual-point FRFs (1 % channel noise, no geometric or
+    mount error, 10 Hz lines, 12 seed sets): the fit is given the noise the reconstructed
+    FRFs carry, so (1) its residual variance per complex degree of freedom is 1 -- its sd
+    from ~2000 whitened residuals is ~2 %, the bound 5 of those plus the 1/(dof) bias; with
+    the channel noise model applied to the reconstructed FRFs (before) it was 0.12 -- and
+    (2) the errors of k and c over their stated standard errors are N(0, 1): ``sum z^2`` of
+    the 12 sets is chi-square(12), inside its 0.1 % and 99.9 % points (2.21, 32.9) for each
+    of k and c (measured: 7.2 and 4.8)."""
+    from scipy import stats
+
+    from fbslab.joint import identify_joint
+
+    params, A, B = models
+    F = reducer.full_model(params, "kramer")
+    _, J = reducer.interface(params, "kramer")
+    pairs = [(j.a, j.b) for j in J]
+    a, b = [p[0] for p in pairs], [p[1] for p in pairs]
+    kw = dict(errors=vpt.BenchErrors(noise=RelativeRMSNoise(0.01)))
+    hubs = [setup.hubs["A"], setup.hubs["B"]]
+    lays = [setup.layouts["A"], setup.layouts["B"]]
+    z, s2, dof = [], [], []
+    n = 12
+    for s in range(n):
+        YA = vpt.measure_interface(A, FREQ, a, a, hubs=hubs[:1], layouts=lays[:1],
+                                   seed=1000 + s, **kw)
+        YB = vpt.measure_interface(B, FREQ, b, b, hubs=hubs[1:], layouts=lays[1:],
+                                   seed=2000 + s, **kw)
+        YC = vpt.measure_interface(F, FREQ, a + b, a + b, hubs=hubs, layouts=lays,
+                                   seed=3000 + s, **kw)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", IllConditionedWarning)
+            est = identify_joint(YC, [YA, YB], pairs)
+        z.append([(est.k[0] - J[0].k) / est.k_std[0], (est.c[0] - J[0].c) / est.c_std[0]])
+        s2.append(est.adequacy.residual_variance)
+        dof.append(est.adequacy.dof)
+    z = np.array(z)
+    sd = 1.0 / np.sqrt(2 * np.median(dof))  # of s^2 (2 dof real residuals per complex one)
+    assert abs(np.median(s2) - 1.0) < 5 * sd, (np.median(s2), sd)
+    lo, hi = stats.chi2.ppf([0.001, 0.999], n)
+    chi = np.sum(z**2, axis=0)
+    assert np.all((chi > lo) & (chi < hi)), (chi, lo, hi)

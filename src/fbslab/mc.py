@@ -325,6 +325,7 @@ def _reduce(result: Any, mcc: McConfig) -> dict[str, Any]:
             # the parts of a virtual-point run's error bar (NaN: noise only, no draws)
             row[f"{tag}.{q}_std_noise"] = p.get(f"{q}_std_noise", p[f"{q}_std"])
             row[f"{tag}.{q}_std_geometry"] = p.get(f"{q}_std_geometry", math.nan)
+            row[f"{tag}.{q}_std_mounts"] = p.get(f"{q}_std_mounts", math.nan)  # sensor mounts
             row[f"{tag}.{q}_true"] = p[f"{q}_true"]
             row[f"{tag}.{q}_error_pct"] = p[f"{q}_error_pct"]
     freqs, frf = {}, {}
@@ -538,6 +539,8 @@ def aggregate(res: McResult) -> dict[str, Any]:
                            for r in ok], dtype=float)
             sg = np.array([r["row"].get(f"{tag}.{q}_std_geometry", math.nan) for r in ok],
                           dtype=float)
+            sm = np.array([r["row"].get(f"{tag}.{q}_std_mounts", math.nan) for r in ok],
+                          dtype=float)
             zn = np.abs(est - true) / sn
             gn = np.isfinite(zn)
             entry[q] = {
@@ -549,6 +552,9 @@ def aggregate(res: McResult) -> dict[str, Any]:
                 "coverage_2std_noise_only": float(np.mean(zn[gn] <= 2.0)) if gn.any() else None,
                 "std_geometry_pct": _stats(list(100 * sg[np.isfinite(sg)]
                                                 / true[np.isfinite(sg)]), pct),
+                # the stated sensor-mount scatter's part (fbslab.vpt.budget.drawn_mounts)
+                "std_mounts_pct": _stats(list(100 * sm[np.isfinite(sm)]
+                                              / true[np.isfinite(sm)]), pct),
                 "error_pct": _stats([r["row"][f"{tag}.{q}_error_pct"] for r in ok], pct),
                 "std_pct": _stats(list(100 * std / true), pct),
                 "abs_z": _stats(list(z), pct),

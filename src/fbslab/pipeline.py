@@ -565,6 +565,10 @@ def stage_geometric_uncertainty(s: Setup, subs: dict[str, Subsystem], joint: Joi
             geo_std = float(getattr(spread, f"{q}_std")[i])
             p[f"{q}_std_noise"] = noise_std
             p[f"{q}_std_geometry"] = geo_std
+            mnt = getattr(spread, f"{q}_std_mounts", None)
+            if mnt is not None:  # the stated mount scatter (fbslab.vpt.budget.drawn_mounts)
+                p[f"{q}_std_mounts"] = float(mnt[i])
+                geo_std = float(np.hypot(geo_std, mnt[i]))
             if noise_std is not None and np.isfinite(geo_std):
                 p[f"{q}_std"] = float(np.hypot(noise_std, geo_std))
         if p.get("k_std"):
@@ -572,8 +576,9 @@ def stage_geometric_uncertainty(s: Setup, subs: dict[str, Subsystem], joint: Joi
     joint.summary["geometric_uncertainty"] = {
         "draws": draws, "failed": spread.failed, "not_identifiable": spread.flagged,
         "method": spread.method,
-        "sources": geo,
-        "combination": "k_std = sqrt(k_std_noise^2 + k_std_geometry^2) (likewise c)",
+        "sources": geo + (["sensor_mounts"] if spread.k_std_mounts is not None else []),
+        "combination": "k_std = sqrt(k_std_noise^2 + k_std_geometry^2 + k_std_mounts^2) "
+                       "(likewise c; no mounts term when they are not drawn)",
         "k_draws": spread.k[:, 0].tolist() if spread.k.size else [],
         "verdicts": "judged against noise and geometry (fbslab.joint.geometric_verdicts)",
     }

@@ -164,7 +164,8 @@ _ROTATIONS_TEXT = {"direct": "measured directly",
 
 _SOURCE_TEXT = {"sensor_position": "sensor position", "sensor_orientation": "sensor orientation",
                 "impact_position": "impact position", "impact_direction": "impact direction",
-                "flexibility": "local flexibility", "noise": "noise", "all": "**all together**"}
+                "flexibility": "sensor mounts (scatter about the corrected nominal)", "noise": "noise",
+                "all": "**all together**"}
 
 
 def _mark(value: float | None, key: str, spec: str) -> str:
@@ -413,16 +414,21 @@ def write_report(outdir: str | Path, result: RunResult, path_for: PathFor | None
                 "The error bars include the bench's stated geometric uncertainty: the same raw "
                 f"channel/impact data re-reduced with {geo['draws']} believed geometries drawn "
                 "with the stated position and orientation stds "
-                f"({', '.join(s.replace('_', ' ') for s in geo['sources'])}), the joint "
-                f"identified again on each (method `{geo['method']}`); "
-                "`k std = sqrt(noise² + geometry²)` (JCGM 101 Monte Carlo, GUM 5.1.2).",
+                f"({', '.join(s.replace('_', ' ') for s in geo['sources'] if s != 'sensor_mounts')}"
+                f"), the joint identified again on each (method `{geo['method']}`)"
+                + ("; and again with the nominal geometry and the sensor mounts' resonances drawn "
+                   "from their stated scatter (`k std = sqrt(noise² + geometry² + mounts²)`"
+                   if "sensor_mounts" in geo["sources"] else "; (`k std = sqrt(noise² + geometry²)`")
+                + "; JCGM 101 Monte Carlo, GUM 5.1.2).",
                 "",
                 _table(joint["pairs"], [
                     ("a", "a", ""), ("k_std_noise", "k std, noise", ".3g"),
-                    ("k_std_geometry", "k std, geometry", ".3g"), ("k_std", "k std, total", ".3g"),
+                    ("k_std_geometry", "k std, geometry", ".3g"),
+                    ("k_std_mounts", "k std, sensor mounts", ".3g"), ("k_std", "k std, total", ".3g"),
                     ("k_z", "error / total std", ".2f"),
                     ("c_std_noise", "c std, noise", ".2g"),
-                    ("c_std_geometry", "c std, geometry", ".2g")]),
+                    ("c_std_geometry", "c std, geometry", ".2g"),
+                    ("c_std_mounts", "c std, sensor mounts", ".2g")]),
                 "",
             ]
             lines += _joint_verdicts(joint)

@@ -561,8 +561,11 @@ def geometric_verdicts(verdicts: list[PairVerdict], adequacy: Adequacy | None,
     The precision verdict (``MAX_REL_STD``) is re-judged with the total standard error of k.
     The rigid/released limits are not changed (the geometry only adds uncertainty: data that
     cannot tell a rigid joint apart still cannot). The chi-square adequacy test is kept as
-    it is (measured: the geometric leak leaves the residual variance far below the noise
-    variance at the default bench, ``s^2`` 0.13-0.20).
+    it is: with the noise the reconstructed FRFs carry (:mod:`fbslab.vpt.transform`,
+    ``noise_propagated``) the residual variance is 1.0 on a bench without geometric or
+    mount errors and 1.1-1.2 on the default bench (the geometric and mount leak); the
+    issue's bench (0.5 mm, 1 deg) gives ``s^2`` ~ 7 and is flagged. (With the channel noise
+    model applied to the reconstructed FRFs, as before, it was 0.13-0.20 and hid the leak.)
 
     Parameters
     ----------

@@ -17,8 +17,13 @@ Gaussian noise of variance ``v(f)`` per line. ``v`` comes from, in this order:
 1. ``noise=`` given by the caller: a float ``level`` (std = level x RMS of the entry over all
    its lines, in the file's quantity: the noise floor of :class:`fbslab.virtual.RelativeRMSNoise`)
    or ``"estimate"``;
-2. the FRF's provenance, when it records a noise model of :mod:`fbslab.virtual`
-   (``RelativeRMSNoise``, ``ProportionalNoise``, ``CombinedNoise``, with its ``dof_scale``);
+2. the FRF's provenance: the variance propagated through a virtual point transformation when
+   it records one (``noise_propagated``, per entry: :mod:`fbslab.vpt.transform`; entries it
+   does not list fall back to the noise model), else a noise model of :mod:`fbslab.virtual`
+   (``RelativeRMSNoise``, ``ProportionalNoise``, ``CombinedNoise``, with its ``dof_scale``).
+   The VPT's reconstructed FRFs carry the averaged channel noise, not the channel noise model
+   applied to themselves: on the default bench ``0.06-0.24 x level^2 RMS^2``, a factor that
+   differs from entry to entry, so the model alone would misweight the entries of the fit;
 3. an estimate from the data: the robust second-difference estimator
    ``v = median_k |y_(k-1) - 2 y_k + y_(k+1)|^2 / (6 ln 2)`` per entry (for white circular noise
    the second difference has variance ``6 v`` and ``|d|^2 / (6 v)`` is Exp(1), median ``ln 2``;
@@ -243,6 +248,38 @@ def _model_variance(model: Mapping[str, Any], H: np.ndarray, name: str) -> np.nd
                           "(a relative level or 'estimate')")
 
 
+def _propagated_variance(frf: FRF, table: Mapping[str, Any], var: np.ndarray, name: str
+                         ) -> tuple[np.ndarray, int]:
+    """``var`` with the entries listed in a ``noise_propagated`` table replaced by its
+    variance (floor ``variance`` plus ``proportional * |H|^2``, receptance, converted to the
+    FRF's quantity: ``var_q = var_rec omega^(2 p)``); also the number of entries replaced."""
+    try:
+        outs, ins = list(table["outputs"]), list(table["inputs"])
+        floor = np.asarray(table["variance"], float)
+        prop = np.asarray(table.get("proportional", np.zeros(floor.shape)), float)
+    except (KeyError, TypeError, ValueError):
+        raise ValidationError(f"{name}: provenance noise_propagated is malformed (needs outputs, "
+                              "inputs and a variance table)") from None
+    if floor.shape != (len(outs), len(ins)) or prop.shape != floor.shape:
+        raise ValidationError(f"{name}: provenance noise_propagated: variance table "
+                              f"{floor.shape} for {len(outs)} outputs x {len(ins)} inputs")
+    p = QUANTITIES[frf.quantity]
+    w2p = (2 * np.pi * frf.freq) ** (2 * p)  # receptance -> the file's quantity
+    o_here = [k for k, lab in enumerate(frf.outputs) if lab in outs]
+    i_here = [k for k, lab in enumerate(frf.inputs) if lab in ins]
+    if not o_here or not i_here:
+        return var, 0
+    ro = [outs.index(frf.outputs[k]) for k in o_here]
+    ri = [ins.index(frf.inputs[k]) for k in i_here]
+    H = frf.data[:, o_here][:, :, i_here]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        H_rec2 = np.where(w2p[:, None, None] > 0, np.abs(H) ** 2 / w2p[:, None, None], 0.0)
+    v = (floor[np.ix_(ro, ri)][None] + prop[np.ix_(ro, ri)][None] * H_rec2) * w2p[:, None, None]
+    out = np.array(var, float, copy=True)
+    out[:, np.array(o_here)[:, None], np.array(i_here)[None, :]] = v
+    return out, len(o_here) * len(i_here)
+
+
 def noise_variance(frf: FRF, noise: Any = None, name: str = "FRF") -> tuple[np.ndarray, dict]:
     """Noise variance of every entry on every line of ``frf``, in ``frf``'s own quantity.
 
@@ -250,7 +287,8 @@ def noise_variance(frf: FRF, noise: Any = None, name: str = "FRF") -> tuple[np.n
     ----------
     frf : FRF
     noise : None, float or "estimate"
-        None: from the provenance if it records a noise model, else estimated; a float: the
+        None: from the provenance if it records a noise model (and the variance propagated
+        through a virtual point transformation, when recorded), else estimated; a float: the
         relative noise level of a noise floor (std = level x RMS of each entry over all lines);
         "estimate": the second-difference estimate (module docstring).
     name : str
@@ -279,15 +317,27 @@ def noise_variance(frf: FRF, noise: Any = None, name: str = "FRF") -> tuple[np.n
         raise ValidationError(f"noise: unknown option {noise!r} (None, a level or 'estimate')")
     prov = frf.provenance
     model = prov.get("noise") if noise is None else None
-    if noise is None and prov.get("source") == "virtual" and model is None:
+    table = prov.get("noise_propagated") if noise is None else None
+    if noise is None and prov.get("source") == "virtual" and model is None and table is None:
         return np.zeros(H.shape), {"source": "provenance", "model": None}
-    if isinstance(model, Mapping):
-        var = _model_variance(model, H, name)
-        scale = prov.get("dof_scale") or {}
-        if scale:
-            var = var * _dof_factors(frf, scale)[None] ** 2
-        return var, {"source": "provenance", "model": dict(model),
-                     "dof_scale": dict(scale)}
+    if isinstance(model, Mapping) or isinstance(table, Mapping):
+        info: dict[str, Any] = {"source": "provenance",
+                                "model": dict(model) if isinstance(model, Mapping) else None}
+        if isinstance(model, Mapping):
+            var = _model_variance(model, H, name)
+            scale = prov.get("dof_scale") or {}
+            if scale:
+                var = var * _dof_factors(frf, scale)[None] ** 2
+            info["dof_scale"] = dict(scale)
+        else:  # entries the table does not list: estimated
+            var = np.broadcast_to(_second_difference_variance(H)[None], H.shape).copy()
+        if isinstance(table, Mapping):
+            var, n_used = _propagated_variance(frf, table, var, name)
+            info["propagated"] = {"entries": n_used, "method": table.get("method"),
+                                  "line_variation": table.get("line_variation")}
+            if info["model"] is None:
+                info["model"] = {"type": "propagated"}
+        return var, info
     v = _second_difference_variance(H)
     return np.broadcast_to(v[None], H.shape).copy(), {
         "source": "estimated", "estimator": "median second difference",

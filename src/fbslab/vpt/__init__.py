@@ -3,7 +3,8 @@ hammer impacts, as on a real bench (issue 13).
 
 * :mod:`.geometry` -- hubs, sensors, impacts, layouts; the interface displacement modes;
 * :mod:`.bench` -- the bench's errors (noise, geometry, sensor mass, local flexibility);
-* :mod:`.transform` -- the weighted reduction, consistency indicators, sensor-mass decoupling;
+* :mod:`.transform` -- the weighted reduction, consistency indicators, sensor-mass decoupling,
+  the sensor mounts' correction;
 * :mod:`.measure` -- :func:`measure_interface`, the drop-in for :func:`fbslab.virtual.measure`;
 * :mod:`.setup` -- the parameters of ``data/vpt.toml``;
 * :mod:`.budget` -- the error budget and the geometric uncertainty of the joint, cheap enough
@@ -20,6 +21,9 @@ from .transform import (
     consistency,
     consistency_threshold,
     decouple_mass,
+    mount_mass_matrix,
+    mount_transmissibility,
+    propagate_variance,
     reduction,
     sensor_mass_matrix,
 )
@@ -31,5 +35,6 @@ __all__ = [
     "VPTResult", "measure_interface", "reconstruct",
     "VPTSetup", "errors_from_table", "load_setup",
     "Consistency", "Reduction", "consistency", "consistency_threshold", "decouple_mass",
-    "reduction", "sensor_mass_matrix",
+    "propagate_variance", "reduction", "sensor_mass_matrix", "mount_transmissibility",
+    "mount_mass_matrix",
 ]

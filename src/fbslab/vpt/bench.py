@@ -19,7 +19,10 @@ Error sources (each on its own switch, each drawing from its own random stream)
   ``LOCAL_DAMPING``. A sensor then reads ``e . s_i`` (its own two extra DOFs), which no rigid
   IDM set can represent because the ``f_i`` differ: this is the residual the consistency
   indicators must see. The moving mass is the sensor's mass, so this source implies the
-  sensors' mass loading (through their springs).
+  sensors' mass loading (through their springs). The reconstruction corrects the channels by
+  the NOMINAL mount (``flexibility_hz``; :func:`fbslab.vpt.measure_interface`,
+  ``correct_mounts``): what is left is the scatter of the ``f_i`` around it, a stated
+  uncertainty (:func:`fbslab.vpt.budget.geometric_spread`).
 
 The stream of source ``k`` is ``SeedSequence([seed, crc32("vpt." + k), crc32(hub)])``: switching
 one source on or off leaves the draws of the others unchanged.

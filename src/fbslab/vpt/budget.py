@@ -7,7 +7,9 @@ Two jobs, both on the data of one run:
   orientation standard deviations (first-order Monte Carlo propagation of the believed
   geometry's uncertainty, JCGM 101:2008 "GUM Supplement 1", section 7): its standard deviation
   is the geometric part of the joint's error bar, combined with the identification's own (noise)
-  standard error in quadrature (independent sources, GUM 5.1.2).
+  standard error in quadrature (independent sources, GUM 5.1.2). In the same draws the sensor
+  mounts' resonances are drawn from their stated scatter (nominal geometry,
+  :func:`drawn_mounts`): the mounts' part, combined likewise.
 * :func:`error_budget` -- each bench error switched on alone, then all together (noise-free,
   with the run's seeds, so each row shows the bias that source alone puts into the chain):
   the coupled-frequency shift, the FRAC of the coupled prediction and the joint's k error.
@@ -45,13 +47,14 @@ import numpy as np
 
 from ..errors import FbslabError, IllConditionedWarning, ValidationError
 from ..frf import FRF
-from .bench import BenchErrors, perturb_layout
+from .bench import BenchErrors, perturb_layout, source_rng
 from .geometry import Hub, Layout, channel_rows, impact_rows, rms_radius
 from .measure import VPTResult, reconstruct
 from .transform import reduction
 
 __all__ = ["GEOMETRIC", "hub_maps", "apply_maps", "mode_peaks", "peak_windows",
-           "geometric_spread", "GeometricSpread", "error_budget", "geometric_only"]
+           "geometric_spread", "GeometricSpread", "error_budget", "geometric_only",
+           "drawn_mounts"]
 
 #: The error sources whose uncertainty the engineer can state and propagate (the believed
 #: geometry); the others (noise aside) are biases of the bench model.
@@ -195,6 +198,30 @@ class GeometricSpread:
     m_all: np.ndarray | None = None
     #: Per draw (n_ok,): the forward fit's residual variance ``s^2`` (NaN: none).
     residual_variance: np.ndarray | None = None
+    #: The sensor mounts' part (:func:`geometric_spread`, ``mounts``): per draw (n_ok_m,
+    #: n_pairs) k and c re-identified with the nominal geometry and drawn mount resonances,
+    #: and their stds (n_pairs,); None when the mounts were not drawn.
+    k_mounts: np.ndarray | None = None
+    c_mounts: np.ndarray | None = None
+    k_std_mounts: np.ndarray | None = None
+    c_std_mounts: np.ndarray | None = None
+
+
+def drawn_mounts(result: VPTResult, hubs: Sequence[Hub], errors: BenchErrors, seed: int,
+                 test: str) -> list[np.ndarray] | None:
+    """Mount resonances of one draw (Hz, per hub one per sensor): the nominal ones the run
+    corrected by (:attr:`VPTResult.mounts`) scattered log-normally with the stated
+    ``errors.flexibility_scatter``, from the stream ``"mount_draw.<test>"`` of ``seed`` (each
+    test, "A", "B" or "AB", has its own sensors' mounts, as on the bench); None when the run
+    did not correct the mounts or no scatter is stated."""
+    if result.mounts is None or errors.flexibility_scatter <= 0:
+        return None
+    out = []
+    for h in hubs:
+        fm = result.mounts[h.name]
+        g = source_rng(seed, f"mount_draw.{test}", h.name).standard_normal(fm.size)
+        out.append(fm * np.exp(errors.flexibility_scatter * g))
+    return out
 
 
 def geometric_spread(results: Mapping[str, VPTResult], hubs: Mapping[str, Hub],
@@ -202,7 +229,8 @@ def geometric_spread(results: Mapping[str, VPTResult], hubs: Mapping[str, Hub],
                      pairs: Sequence[tuple[str, str]], *, draws: int = 10, seed: int = 10_000,
                      method: str = "forward", band: tuple[float, float] | None = None,
                      noise_level: float | None = None, decouple_sensor_mass: bool = True,
-                     identify: Callable[..., Any] | None = None) -> GeometricSpread:
+                     identify: Callable[..., Any] | None = None,
+                     mounts: bool = True) -> GeometricSpread:
     """Propagate the stated geometric uncertainty into the joint's parameters.
 
     The raw channel/impact data of the subsystems (``results["A"]``, ``results["B"]``) and of
@@ -221,9 +249,18 @@ def geometric_spread(results: Mapping[str, VPTResult], hubs: Mapping[str, Hub],
     draws : number of draws (>= 2)
     method, band : of the identification (:func:`fbslab.joint.identify_joint`)
     noise_level : relative noise level of the data (the identification's weights and noise
-        standard errors; None: estimated from the data)
+        standard errors; None: estimated from the data), used only when the results carry no
+        raw noise variance (:attr:`VPTResult.raw_noise`): with it, each re-reduction carries
+        the noise it propagates (:func:`fbslab.vpt.transform.propagate_variance`), the weights
+        of the run's own identification
     decouple_sensor_mass : remove the sensor masses at the drawn positions
     identify : the identification function (default :func:`fbslab.joint.identify_joint`)
+    mounts : when the results were corrected by nominal sensor mounts
+        (:attr:`VPTResult.mounts`) and ``errors.flexibility_scatter`` states their scatter, each
+        draw ``j`` also re-reduces the raw data with the NOMINAL geometry and the mount
+        resonances drawn from that scatter (:func:`drawn_mounts`, seed ``seed + j``) and
+        identifies the joint again: the spread of those is the mounts' part of the error bar
+        (``k_std_mounts``; first order, independent of the geometry's, GUM 5.1.2)
 
     Returns
     -------
@@ -238,18 +275,47 @@ def geometric_spread(results: Mapping[str, VPTResult], hubs: Mapping[str, Hub],
     ks, cs, failed, flagged = [], [], 0, 0
     ms, mas, s2s = [], [], []
     nan = [math.nan] * len(pairs)
-    for j in range(draws):
-        lay = {h: perturb_layout(layouts[h], hubs[h], geo, seed + j) for h in ("A", "B")}
+    # the run's weights: the propagated noise of each re-reduction when the raw noise is known
+    propagated = all(getattr(results[h], "raw_noise", None) is not None for h in ("A", "B", "AB"))
+    noise = None if propagated else noise_level
+    fixed = {h: results[h].mounts for h in ("A", "B", "AB")}  # the run's (nominal) mounts
+
+    def mounts_of(test: str, names: Sequence[str], drawn: Mapping[str, Any] | None) -> Any:
+        if drawn is not None:
+            return drawn[test]
+        m = fixed[test]
+        return None if m is None else [m[h] for h in names]
+
+    def rereduce(lay: Mapping[str, Layout], drawn: Mapping[str, Any] | None) -> Any:
         subs = [reconstruct(results[h].raw, [hubs[h]], [lay[h]], consistency=False,
-                            decouple_sensor_mass=decouple_sensor_mass).frf.select(d, d)
+                            decouple_sensor_mass=decouple_sensor_mass,
+                            noise_parts=results[h].raw_noise if propagated else None,
+                            mounts=mounts_of(h, [h], drawn)).frf.select(d, d)
                 for h, d in (("A", ia), ("B", ib))]
         ab = reconstruct(results["AB"].raw, [hubs["A"], hubs["B"]], [lay["A"], lay["B"]],
-                         consistency=False, decouple_sensor_mass=decouple_sensor_mass
-                         ).frf.select(ia + ib, ia + ib)
+                         consistency=False, decouple_sensor_mass=decouple_sensor_mass,
+                         noise_parts=results["AB"].raw_noise if propagated else None,
+                         mounts=mounts_of("AB", ["A", "B"], drawn)).frf.select(ia + ib, ia + ib)
+        with warnings.catch_warnings():  # the verdicts of the draws: counted, not printed
+            warnings.simplefilter("ignore", IllConditionedWarning)
+            return identify(ab, subs, list(pairs), method=method, band=band, noise=noise)
+
+    draw_mounts = mounts and all(
+        drawn_mounts(results[h], [hubs[h]], errors, seed, h) is not None for h in ("A", "B"))
+    km, cm = [], []
+    for j in range(draws):
+        if draw_mounts:  # nominal geometry, drawn mounts
+            drawn = {t: drawn_mounts(results[t], [hubs[n] for n in names], errors, seed + j, t)
+                     for t, names in (("A", ["A"]), ("B", ["B"]), ("AB", ["A", "B"]))}
+            try:
+                pm = rereduce(layouts, drawn).to_dict()["pairs"]
+                km.append([p["k"] for p in pm])
+                cm.append([p["c"] for p in pm])
+            except FbslabError:
+                pass
+        lay = {h: perturb_layout(layouts[h], hubs[h], geo, seed + j) for h in ("A", "B")}
         try:
-            with warnings.catch_warnings():  # the verdicts of the draws: counted, not printed
-                warnings.simplefilter("ignore", IllConditionedWarning)
-                est = identify(ab, subs, list(pairs), method=method, band=band, noise=noise_level)
+            est = rereduce(lay, None)
         except FbslabError:
             failed += 1
             continue
@@ -268,10 +334,18 @@ def geometric_spread(results: Mapping[str, VPTResult], hubs: Mapping[str, Hub],
     k_std = k.std(axis=0, ddof=1) if n_ok > 1 else np.full(len(pairs), math.nan)
     c_std = c.std(axis=0, ddof=1) if n_ok > 1 else np.full(len(pairs), math.nan)
     shape = (k.shape[0], len(pairs))
+    mk = dict(k_mounts=None, c_mounts=None, k_std_mounts=None, c_std_mounts=None)
+    if draw_mounts:
+        kk, cc = np.asarray(km, float).reshape(-1, len(pairs)), np.asarray(cm, float).reshape(
+            -1, len(pairs))
+        ok = kk.shape[0] > 1
+        mk = dict(k_mounts=kk, c_mounts=cc,
+                  k_std_mounts=kk.std(axis=0, ddof=1) if ok else np.full(len(pairs), math.nan),
+                  c_std_mounts=cc.std(axis=0, ddof=1) if ok else np.full(len(pairs), math.nan))
     return GeometricSpread(k, c, k_std, c_std, draws, method, failed, flagged,
                            np.asarray(ms, float).reshape(shape),
                            np.asarray(mas, float).reshape(shape),
-                           np.asarray(s2s, float).reshape(k.shape[0]))
+                           np.asarray(s2s, float).reshape(k.shape[0]), **mk)
 
 
 def error_budget(benches: Mapping[str, BenchErrors], *, freq: np.ndarray,

@@ -19,6 +19,12 @@ Steps (all batched over the lines)
 6. decoupling of the known (nominal) sensor masses from every measured FRF, when the sensors
    were on the bench (mass loading or flexibility).
 
+Flexible sensor mounts (``errors.flexibility_hz``) are corrected at their nominal resonance
+(``correct_mounts``): before step 4 each channel is divided by its sensor's nominal mount
+transmissibility, and step 6 decouples the mounts' dynamic mass ``m T(omega)``
+(:func:`fbslab.vpt.transform.mount_transmissibility`, module docstring of
+:mod:`fbslab.vpt.transform`, "Sensor mounts").
+
 All three virtual DOFs of a hub are always reconstructed (reducing on fewer IDMs than the hub
 has motions would alias the dropped ones into the kept ones); which of them are *kept* in the
 result is the choice of ``outputs`` and ``inputs``.
@@ -36,7 +42,7 @@ from ..errors import LabelError, ValidationError
 from ..frf import FRF, _validate_freq
 from ..models.lumped import LumpedModel
 from ..virtual import _check_seed, _dof_factors, _entry_rng
-from .bench import BenchErrors, bench_model, local_frequencies, perturb_layout
+from .bench import LOCAL_DAMPING, BenchErrors, bench_model, local_frequencies, perturb_layout
 from .geometry import Hub, Layout, channel_rows, impact_rows, rms_radius
 from .transform import (
     CHI_THRESHOLD,
@@ -45,6 +51,9 @@ from .transform import (
     consistency,
     consistency_threshold,
     decouple_mass,
+    mount_mass_matrix,
+    mount_transmissibility,
+    propagate_variance,
     reduction,
     sensor_mass_matrix,
 )
@@ -72,6 +81,11 @@ class VPTResult:
         hub -> {"sensor": eps threshold, "impact": eps threshold} (band residual).
     local_hz : dict
         hub -> local mount resonances (Hz) of its sensors (empty if rigid).
+    raw_noise : (ndarray, ndarray or None) or None
+        Noise variance of the raw entries (shaped like ``raw.data``): the part constant over
+        the lines (noise floors, :class:`~fbslab.virtual.RelativeRMSNoise`) and the part
+        proportional to ``|H|^2`` (None when there is none); None when noise-free. Given to
+        :func:`reconstruct` (``noise_parts``) it gives a re-reduction the propagated noise.
     """
 
     frf: FRF
@@ -81,6 +95,10 @@ class VPTResult:
     true_layouts: dict[str, Layout]
     thresholds: dict[str, dict[str, float]]
     local_hz: dict[str, np.ndarray] = field(default_factory=dict)
+    raw_noise: tuple[np.ndarray, np.ndarray | None] | None = None
+    #: hub -> the nominal mount resonances (Hz, one per sensor) the channels were corrected
+    #: by; None: not corrected (rigid mounts, or ``correct_mounts=False``).
+    mounts: dict[str, np.ndarray] | None = None
 
     def summary(self) -> dict[str, Any]:
         """JSON-serialisable consistency summary per hub."""
@@ -125,13 +143,79 @@ def _noise_level(errors: BenchErrors) -> float:
     return float(np.sqrt(sum(p.level**2 for p in parts)))
 
 
+#: Provenance key of the noise variance the reconstructed FRFs carry, per entry (read by
+#: :func:`fbslab.joint.problem.noise_variance` before the channel noise model).
+PROPAGATED_NOISE = "noise_propagated"
+
+
+def _raw_noise_parts(noise: Any, H: np.ndarray, factor: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray | None]:
+    """Raw variance split into the floor part and the part proportional to ``|H|^2``."""
+    from ..virtual import ProportionalNoise
+
+    parts = getattr(noise, "parts", (noise,))
+    floor = np.zeros(H.shape)
+    prop = None
+    for p in parts:
+        v = np.asarray(p.variance(H)) * factor**2
+        if isinstance(p, ProportionalNoise):
+            prop = v if prop is None else prop + v
+        else:
+            floor = floor + v
+    return floor, prop
+
+
+def _propagated_table(var_vp: Sequence[np.ndarray], Y: np.ndarray, outputs: Sequence[str],
+                      inputs: Sequence[str]) -> dict[str, Any]:
+    """The ``noise_propagated`` provenance table of reconstructed FRFs ``Y`` (n_freq, o, i).
+
+    ``var_vp``: the propagated floor part, then (optionally) the proportional part. Stored per
+    entry (JSON): ``variance``, the floor part's mean over the lines (receptance^2; constant
+    over the lines but for the first-order mass decoupling, whose largest relative deviation
+    from the mean is ``line_variation``), and ``proportional``, the proportional part as a
+    factor on ``|Y|^2`` (its ratio of sums over the lines: a band-average approximation)."""
+    floor = var_vp[0]
+    mean = floor.mean(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        dev = np.where(mean > 0, np.abs(floor / mean - 1.0), 0.0)
+    tab: dict[str, Any] = {
+        "outputs": list(outputs), "inputs": list(inputs), "quantity": "receptance",
+        "variance": mean.tolist(), "line_variation": float(np.nanmax(dev)) if dev.size else 0.0,
+        "method": "T_u V T_f^T of the independent channel noise (fbslab.vpt.transform."
+                  "propagate_variance), mass decoupling to first order"}
+    if len(var_vp) > 1 and var_vp[1] is not None:
+        den = np.sum(np.abs(Y) ** 2, axis=0)
+        tab["proportional"] = np.where(den > 0, var_vp[1].sum(axis=0) / np.where(den > 0, den, 1),
+                                       0.0).tolist()
+    return tab
+
+
 def _reconstruct(H: np.ndarray, f: np.ndarray, hubs: Sequence[Hub], layouts: Sequence[Layout],
                  nd_o: int, nd_i: int, var: np.ndarray | None, level: float, decoupled: bool,
-                 with_consistency: bool = True):
+                 with_consistency: bool = True, propagate: Sequence[np.ndarray] = (),
+                 mounts: Sequence[np.ndarray] | None = None):
     """Steps 4-6 on raw data H (rows: channels per hub, then nd_o direct outputs; columns:
     impacts per hub, then nd_i direct inputs). Returns (Y_vp, consistency, reductions,
-    thresholds); Y_vp rows/columns: the hub DOFs (3 per hub), then the direct ones."""
+    thresholds, var_vp); Y_vp rows/columns: the hub DOFs (3 per hub), then the direct ones;
+    var_vp: for each raw variance of ``propagate`` (shaped like H), the variance it gives
+    Y_vp (:func:`~fbslab.vpt.transform.propagate_variance`). ``mounts``: per hub, the mount
+    resonances (Hz, one per sensor) to correct the channels by (None: rigid mounts)."""
     n_rows, n_cols = H.shape[1], H.shape[2]
+    omega = 2 * np.pi * f
+    trans: list[np.ndarray] = []
+    if mounts is not None:  # divide each channel by its sensor's mount transmissibility
+        scale = np.ones((f.size, n_rows), complex)
+        r0 = 0
+        for lay, fm in zip(layouts, mounts):
+            owner = lay.channel_geometry()[2]
+            T = mount_transmissibility(omega, fm, LOCAL_DAMPING)  # (n_freq, n_sensors)
+            trans.append(T)
+            scale[:, r0:r0 + owner.size] = T[:, owner]
+            r0 += owner.size
+        H = H / scale[:, :, None]
+        a2 = (np.abs(scale) ** 2)[:, :, None]
+        var = None if var is None else var / a2
+        propagate = [v / a2 for v in propagate]
     n_h = 3 * len(hubs)
     Tu = np.zeros((n_h + nd_o, n_rows))
     Tf = np.zeros((n_h + nd_i, n_cols))
@@ -172,20 +256,29 @@ def _reconstruct(H: np.ndarray, f: np.ndarray, hubs: Sequence[Hub], layouts: Seq
     Tu[n_h:, r0:] = np.eye(nd_o)
     Tf[n_h:, c0:] = np.eye(nd_i)
     Yvp = Tu[None] @ H @ Tf.T[None]
+    Ms = None
+    idx = np.arange(n_h)
     if decoupled:  # the known sensor masses (nominal positions) on each hub's virtual DOFs
-        Ms = np.zeros((n_h, n_h))
+        Ms = np.zeros((f.size, n_h, n_h), complex) if trans else np.zeros((n_h, n_h))
         for hk, lay in enumerate(layouts):
             pos = np.array([s.position for s in lay.sensors])
             m = np.array([s.mass for s in lay.sensors])
-            Ms[3 * hk:3 * hk + 3, 3 * hk:3 * hk + 3] = sensor_mass_matrix(pos, m)
-        idx = np.arange(n_h)
-        Yvp = decouple_mass(Yvp, 2 * np.pi * f, idx, idx, Ms)
-    return Yvp, cons, reductions, thresholds
+            b = slice(3 * hk, 3 * hk + 3)
+            if trans:  # flexible mounts: the dynamic mass m T(omega)
+                Ms[:, b, b] = mount_mass_matrix(pos, m, trans[hk])
+            else:
+                Ms[b, b] = sensor_mass_matrix(pos, m)
+        Yvp = decouple_mass(Yvp, omega, idx, idx, Ms)
+    # the noise the reconstructed FRFs carry (transform.propagate_variance)
+    var_vp = [propagate_variance(Tu, Tf, v, Yvp, omega, idx, idx, Ms) for v in propagate]
+    return Yvp, cons, reductions, thresholds, var_vp
 
 
 def reconstruct(raw: FRF, hubs: Sequence[Hub], layouts: Sequence[Layout], *,
                 variance: np.ndarray | None = None, noise_level: float = 0.0,
-                decouple_sensor_mass: bool = False, consistency: bool = True) -> VPTResult:
+                decouple_sensor_mass: bool = False, consistency: bool = True,
+                noise_parts: tuple[np.ndarray, np.ndarray | None] | None = None,
+                mounts: Sequence[Any] | None = None) -> VPTResult:
     """The virtual point transformation of measured channel/impact FRFs (steps 4-6 above).
 
     Parameters
@@ -205,6 +298,13 @@ def reconstruct(raw: FRF, hubs: Sequence[Hub], layouts: Sequence[Layout], *,
     consistency : bool
         Compute the consistency indicators (False: ``consistency`` holds empty tables, e.g.
         for the many re-reductions of :func:`fbslab.vpt.budget.geometric_spread`).
+    noise_parts : (ndarray, ndarray or None), optional
+        The raw noise variance (:attr:`VPTResult.raw_noise`): the result's provenance then
+        holds the noise the reconstructed FRFs carry (``noise_propagated``, per entry), which
+        :func:`fbslab.joint.identify_joint` uses.
+    mounts : sequence, optional
+        Per hub, the sensors' mount resonances (Hz: a float or one per sensor) to correct the
+        channels by (:attr:`VPTResult.mounts`; module docstring); None: rigid mounts.
 
     Returns
     -------
@@ -221,15 +321,42 @@ def reconstruct(raw: FRF, hubs: Sequence[Hub], layouts: Sequence[Layout], *,
                          f"impacts {im}")
     direct_out = list(raw.outputs[len(ch):])
     direct_in = list(raw.inputs[len(im):])
-    Yvp, cons, reds, thr = _reconstruct(raw.data, raw.freq, hubs, layouts, len(direct_out),
-                                        len(direct_in), variance, noise_level,
-                                        decouple_sensor_mass, consistency)
+    parts = [] if noise_parts is None else [v for v in noise_parts if v is not None]
+    fm = None if mounts is None else _mount_table(mounts, hubs, layouts)
+    Yvp, cons, reds, thr, var_vp = _reconstruct(
+        raw.data, raw.freq, hubs, layouts, len(direct_out), len(direct_in), variance,
+        noise_level, decouple_sensor_mass, consistency, propagate=parts,
+        mounts=None if fm is None else [fm[h.name] for h in hubs])
     hub_dofs = [d for h in hubs for d in h.dofs]
-    frf = FRF(raw.freq, Yvp, hub_dofs + direct_out, hub_dofs + direct_in, "receptance",
-              {"source": "virtual point transformation", "from": raw.provenance,
-               "sensor_mass_decoupled": bool(decouple_sensor_mass),
-               "consistency": _summary(cons, thr, reds)}, copy=False)
-    return VPTResult(frf, raw, cons, reds, {h.name: lay for h, lay in zip(hubs, layouts)}, thr)
+    prov = {"source": "virtual point transformation", "from": raw.provenance,
+            "sensor_mass_decoupled": bool(decouple_sensor_mass),
+            "mounts_corrected_hz": None if fm is None else {k: v.tolist() for k, v in fm.items()},
+            "consistency": _summary(cons, thr, reds)}
+    if var_vp:
+        if noise_parts is not None and noise_parts[1] is None:
+            var_vp = [var_vp[0]]
+        prov[PROPAGATED_NOISE] = _propagated_table(var_vp, Yvp, hub_dofs + direct_out,
+                                                   hub_dofs + direct_in)
+    frf = FRF(raw.freq, Yvp, hub_dofs + direct_out, hub_dofs + direct_in, "receptance", prov,
+              copy=False)
+    return VPTResult(frf, raw, cons, reds, {h.name: lay for h, lay in zip(hubs, layouts)}, thr,
+                     raw_noise=noise_parts, mounts=fm)
+
+
+def _mount_table(mounts: Sequence[Any], hubs: Sequence[Hub], layouts: Sequence[Layout]
+                 ) -> dict[str, np.ndarray]:
+    """hub -> mount resonances (Hz, one per sensor), checked."""
+    mounts = list(mounts)
+    if len(mounts) != len(hubs):
+        raise ValidationError(f"mounts: {len(mounts)} entries for {len(hubs)} hubs")
+    out = {}
+    for h, lay, fm in zip(hubs, layouts, mounts):
+        v = np.broadcast_to(np.asarray(fm, float), (len(lay.sensors),)).copy()
+        if not np.all(np.isfinite(v) & (v > 0)):
+            raise ValidationError(f"hub {h.name}: mount resonances {v.tolist()} Hz must be "
+                                  "finite and > 0")
+        out[h.name] = v
+    return out
 
 
 def measure_interface(
@@ -246,6 +373,7 @@ def measure_interface(
     decouple_sensor_mass: bool = True,
     return_result: bool = False,
     true_layouts: Sequence[Layout] | None = None,
+    correct_mounts: bool = True,
 ) -> FRF | VPTResult:
     """Virtually measure FRFs with the hub DOFs reconstructed by the virtual point transformation.
 
@@ -278,6 +406,11 @@ def measure_interface(
         The layouts as actually tested (e.g. one sensor known to be misplaced); default: the
         nominal layouts with the drawn position and orientation errors of ``errors``. The
         reduction always uses the nominal ``layouts``.
+    correct_mounts : bool
+        With flexible mounts (``errors.flexibility_hz``), correct every channel by the nominal
+        mount (resonance ``errors.flexibility_hz``, damping ratio
+        :data:`~fbslab.vpt.bench.LOCAL_DAMPING`) and decouple the mounts' dynamic mass (module
+        docstring); False: read the channels as if the mounts were rigid.
 
     Returns
     -------
@@ -369,15 +502,21 @@ def measure_interface(
             for k, li in enumerate(col_labels):
                 g = _entry_rng(seed, model.name, lo, li).standard_normal((2, f.size))
                 unit[:, j, k] = (g[0] + 1j * g[1]) / np.sqrt(2.0)
+        raw_noise = _raw_noise_parts(errors.noise, H, np.maximum(fo[:, None], fi[None, :])[None])
         H = H + sigma * unit
         var = sigma**2
     else:
         var = None
+        raw_noise = None
 
     # 4-6. VPT with the nominal geometry, consistency, mass decoupling ------------------
     decoupled = bool(decouple_sensor_mass and (errors.mass_loading or flex))
-    Yvp, cons, reductions, thresholds = _reconstruct(
-        H, f, hubs, layouts, len(direct_out), len(direct_in), var, _noise_level(errors), decoupled)
+    parts = [] if raw_noise is None else [v for v in raw_noise if v is not None]
+    fm = (_mount_table([errors.flexibility_hz] * len(hubs), hubs, layouts)
+          if flex and correct_mounts else None)
+    Yvp, cons, reductions, thresholds, var_vp = _reconstruct(
+        H, f, hubs, layouts, len(direct_out), len(direct_in), var, _noise_level(errors), decoupled,
+        propagate=parts, mounts=None if fm is None else [fm[h.name] for h in hubs])
 
     vp_out = hub_dofs + direct_out
     vp_in = hub_dofs + direct_in
@@ -398,13 +537,18 @@ def measure_interface(
                               "layout": lay.to_dict()} for h, lay in zip(hubs, layouts)},
             "errors": errors.to_dict(),
             "sensor_mass_decoupled": decoupled,
+            "mounts_corrected_hz": None if fm is None else {k: v.tolist() for k, v in fm.items()},
             "consistency": _summary(cons, thresholds, reductions),
         },
     }
+    if var_vp:  # the noise the reconstructed FRFs carry (the joint's weights and error bars)
+        prov[PROPAGATED_NOISE] = _propagated_table(
+            [v[:, oi][:, :, ii] for v in var_vp], data, outs, ins)
     frf = FRF(f, data, outs, ins, "receptance", prov, copy=False)
     if not return_result:
         return frf
     raw = FRF(f, H, row_labels, col_labels, "receptance", {"source": "virtual VPT bench",
                                                             "model": bench.name})
     local = {h.name: local_frequencies(true[h.name], h, errors, seed) for h in hubs}
-    return VPTResult(frf, raw, cons, reductions, true, thresholds, local)
+    return VPTResult(frf, raw, cons, reductions, true, thresholds, local, raw_noise=raw_noise,
+                     mounts=fm)

@@ -51,6 +51,33 @@ Woodbury identity). For every measured DOF pair ``(o, i)`` (not only the hub blo
     Y_oi = Y'_oi - Y'_oh D (I + Y'_hh D)^-1 Y'_hi,   D = omega^2 M_s,
 
 which needs no inverse of ``Y'`` or of ``M_s`` and equals the hub-block formula for o, i in h.
+
+Sensor mounts
+-------------
+A sensor on a flexible mount (mass ``m_s`` on a spring-damper of resonance ``f_s`` to its hub
+point, damping ratio ``zeta``) reads ``T_s(omega)`` times the hub point's motion, ``T_s`` the
+base-excitation transmissibility (:func:`mount_transmissibility`), and loads the hub with the
+dynamic mass ``m_s T_s(omega)``. With the nominal mounts known, each channel is divided by its
+sensor's ``T_s`` before the reduction (the corrected channels read the loaded hub, as rigid
+sensors would), and the decoupled mass is ``M_s(omega) = sum_s m_s T_s P_s^T P_s``
+(:func:`mount_mass_matrix`) instead of ``M_s``. Mounts at exactly their nominal resonance are
+then removed exactly (to round-off, tests/test_vpt.py); the scatter of the real mounts around
+it is a stated uncertainty (:func:`fbslab.vpt.budget.geometric_spread`).
+
+Noise of the reconstructed FRFs
+-------------------------------
+The reduction is linear: with independent circular noise ``n_ck`` of variance ``V_ck`` on the
+raw entries (channel ``c``, impact ``k``), ``dY_vp = T_u N T_f^T`` has, per line,
+``Var dY_vp,oi = sum_ck T_u,oc^2 V_ck T_f,ik^2`` (the variance of a linear combination of
+independent variables, GUM (JCGM 100:2008) eq. 10, exact for a linear map). The mass
+decoupling ``Y = (Y'^-1 + D)^-1`` is linearised: ``dY = (I - Y D) dY' (I - D Y)`` (from
+``dY = Y Y'^-1 dY' Y'^-1 Y`` and ``Y Y'^-1 = I - Y D``), so the reconstructed entries carry
+``sum_ck |(L T_u)_oc|^2 V_ck |(T_f^T R)_ki|^2`` with ``L = I - Y D``, ``R = I - D Y``
+(:func:`propagate_variance`). These variances are what the virtual-point FRFs really carry: the
+redundant channels and impacts average the noise, by a factor that differs from entry to entry
+(0.06-0.24 of ``level^2 RMS^2`` of the reconstructed entry on the default bench). Two
+reconstructed entries share noise only when they share raw channels and impacts (the same hub
+on both sides: ``x`` and ``theta`` of one hub, say).
 """
 
 from __future__ import annotations
@@ -73,6 +100,9 @@ __all__ = [
     "CHI_THRESHOLD",
     "decouple_mass",
     "sensor_mass_matrix",
+    "propagate_variance",
+    "mount_transmissibility",
+    "mount_mass_matrix",
 ]
 
 EPS = float(np.finfo(float).eps)
@@ -322,6 +352,59 @@ def sensor_mass_matrix(positions: np.ndarray, masses: np.ndarray) -> np.ndarray:
     ])
 
 
+def mount_transmissibility(omega: np.ndarray, f_mount: np.ndarray,
+                           damping: float) -> np.ndarray:
+    """Transmissibility of sensor mounts: what each sensor reads per unit hub-point motion.
+
+    A sensor of mass ``m`` on an isotropic in-plane spring-damper ``k = m omega_n^2``,
+    ``c = 2 zeta sqrt(k m)`` to its hub point (the bench model,
+    :func:`fbslab.vpt.bench.bench_model`) is a base-excited single-DOF system: its motion is
+    ``s = T(omega) u_point`` with ::
+
+        T = (k + i omega c) / (k - omega^2 m + i omega c)
+          = (1 + 2 i zeta r) / (1 - r^2 + 2 i zeta r),   r = omega / omega_n
+
+    (S. S. Rao, *Mechanical Vibrations*, 5th ed., 2011, sec. 3.6.2, base excitation:
+    displacement transmissibility; D. J. Inman, *Engineering Vibration*, 4th ed., sec. 2.4).
+    The spring's force on the hub is ``(k + i omega c)(s - u) = omega^2 m T u``: the hub sees
+    the dynamic mass ``m T(omega)`` (:func:`mount_mass_matrix`), ``m`` for a rigid mount.
+
+    Parameters
+    ----------
+    omega : ndarray (n_freq,)
+        rad/s.
+    f_mount : ndarray (n_sensors,)
+        Mounted resonance ``omega_n / (2 pi)`` of each sensor, Hz (> 0).
+    damping : float
+        Damping ratio ``zeta`` of the mounts.
+
+    Returns
+    -------
+    ndarray (n_freq, n_sensors), complex.
+    """
+    w = np.asarray(omega, float)[:, None]
+    wn = 2 * np.pi * np.asarray(f_mount, float)[None, :]
+    num = wn**2 + 2j * damping * wn * w
+    return num / (num - w**2)
+
+
+def mount_mass_matrix(positions: np.ndarray, masses: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """Dynamic mass of flexibly mounted sensors on the hub's (x, y, theta), per line:
+    ``M_s(omega) = sum_s m_s T_s(omega) P_s^T P_s`` (n_freq, 3, 3), complex
+    (:func:`mount_transmissibility`; ``T = 1``: :func:`sensor_mass_matrix`)."""
+    from .geometry import hub_point_matrix
+
+    P = hub_point_matrix(np.asarray(positions, float))
+    return np.einsum("fs,s,sai,saj->fij", np.asarray(T), np.asarray(masses, float), P, P)
+
+
+def _line_mass(M: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    """``D = omega^2 M`` per line, for a constant (n_h, n_h) or per-line (n_freq, n_h, n_h) M."""
+    M = np.asarray(M)
+    w2 = (np.asarray(omega, float) ** 2)[:, None, None]
+    return w2 * (M if M.ndim == 3 else M[None])
+
+
 def decouple_mass(Y: np.ndarray, omega: np.ndarray, hub_rows: np.ndarray, hub_cols: np.ndarray,
                   M: np.ndarray) -> np.ndarray:
     """Remove a rigid mass ``M`` on hub DOFs from measured receptances (module docstring).
@@ -335,16 +418,56 @@ def decouple_mass(Y: np.ndarray, omega: np.ndarray, hub_rows: np.ndarray, hub_co
         rad/s.
     hub_rows, hub_cols : int arrays (n_h,)
         Positions of the hub DOFs among the outputs and the inputs (same DOF order).
-    M : ndarray (n_h, n_h)
-        Added mass matrix on those DOFs.
+    M : ndarray (n_h, n_h), or (n_freq, n_h, n_h) complex
+        Added mass matrix on those DOFs (per line: the dynamic mass of flexible mounts,
+        :func:`mount_mass_matrix`).
 
     Returns
     -------
     ndarray like Y: ``Y - Y[:, :, h] D (I + Y[:, h, h] D)^-1 Y[:, h, :]``, ``D = omega^2 M``.
     """
-    D = (np.asarray(omega, float) ** 2)[:, None, None] * M[None]
+    D = _line_mass(M, omega)
     Yoh = Y[:, :, hub_cols]
     Yhh = Y[:, hub_rows][:, :, hub_cols]
     Yhi = Y[:, hub_rows, :]
-    A = np.eye(M.shape[0])[None] + Yhh @ D
+    A = np.eye(D.shape[-1])[None] + Yhh @ D
     return Y - Yoh @ D @ np.linalg.solve(A, Yhi)
+
+
+def propagate_variance(Tu: np.ndarray, Tf: np.ndarray, var: np.ndarray,
+                       Y: np.ndarray | None = None, omega: np.ndarray | None = None,
+                       hub_rows: np.ndarray | None = None, hub_cols: np.ndarray | None = None,
+                       M: np.ndarray | None = None) -> np.ndarray:
+    """Noise variance of the reconstructed FRFs ``T_u H T_f^T`` (module docstring).
+
+    Parameters
+    ----------
+    Tu : ndarray (n_out, n_rows)
+        Row map (sensor reductions, identity on direct outputs).
+    Tf : ndarray (n_in, n_cols)
+        Column map (impact reductions, identity on direct inputs).
+    var : ndarray (n_freq, n_rows, n_cols)
+        Variance ``E|n|^2`` of the independent noise of each raw entry.
+    Y, omega, hub_rows, hub_cols, M : optional
+        The mass-decoupled FRFs (n_freq, n_out, n_in), rad/s, the hub DOFs' positions among
+        the outputs and inputs and the decoupled mass (n_h, n_h) or (n_freq, n_h, n_h), as for
+        :func:`decouple_mass`: the decoupling is then propagated to first order.
+
+    Returns
+    -------
+    ndarray (n_freq, n_out, n_in): ``E|dY_oi|^2`` per line and entry.
+    """
+    Tu, Tf = np.asarray(Tu, float), np.asarray(Tf, float)
+    var = np.asarray(var, float)
+    if M is None:
+        return (Tu**2)[None] @ var @ (Tf**2).T[None]
+    assert Y is not None and omega is not None and hub_rows is not None and hub_cols is not None
+    nf, n_o, n_i = Y.shape
+    D = _line_mass(M, omega)
+    L = np.broadcast_to(np.eye(n_o, dtype=complex), (nf, n_o, n_o)).copy()
+    L[:, :, hub_rows] -= Y[:, :, hub_cols] @ D          # I - Y D (rows)
+    R = np.broadcast_to(np.eye(n_i, dtype=complex), (nf, n_i, n_i)).copy()
+    R[:, hub_cols, :] -= D @ Y[:, hub_rows, :]          # I - D Y (columns)
+    A = np.abs(L @ Tu[None]) ** 2                        # (nf, n_out, n_rows)
+    B = np.abs(Tf.T[None] @ R) ** 2                      # (nf, n_cols, n_in)
+    return A @ var @ B
