@@ -285,11 +285,15 @@ plt.show()
 # "virtual point"`; `"direct"` measures the hub DOFs as such) every hub DOF is reconstructed
 # by VPT on the default bench of `data/vpt.toml`; the summary records each hub's consistency.
 #
-# The joint's error bar carries two parts. The identification's own (`k_std_noise`) knows only
-# the noise. The geometry the engineer enters is known to its stated standard deviations only,
-# so the run re-reduces the **same raw data** with `[vpt] draws = 10` geometries drawn with
-# those stds and identifies the joint again on each (a Monte Carlo propagation, JCGM 101): their
-# spread is `k_std_geometry`, and `k_std` combines both in quadrature.
+# The joint's error bar carries three parts. The identification's own (`k_std_noise`) knows
+# only the noise (the noise the reconstructed FRFs really carry, propagated through the
+# reduction: `fbslab.vpt.propagate_variance`). The geometry the engineer enters is known to its
+# stated standard deviations only, so the run re-reduces the **same raw data** with `[vpt]
+# draws = 10` geometries drawn with those stds and identifies the joint again on each (a Monte
+# Carlo propagation, JCGM 101): their spread is `k_std_geometry`. The channels are corrected by
+# the sensor mounts' nominal transmissibility, and the same draws with the mount resonances
+# drawn from their stated scatter give `k_std_mounts`. `k_std` combines the three in
+# quadrature.
 
 # %%
 config = {"couplings": ["kramer"], "grid": {"fmin": 100.0, "fmax": 3500.0, "df": 4.0}}
@@ -310,7 +314,8 @@ print(f"rotations: {meas['rotations']}")
 print(f"k = {pair['k']:.5g} +- {pair['k_std']:.2g} N m/rad (true {pair['k_true']:.5g}): "
       f"error {pair['k_error_pct']:+.3f} %")
 print(f"    error bar: noise {pair['k_std_noise']:.3g}, geometry {pair['k_std_geometry']:.3g}, "
-      f"total {pair['k_std']:.3g}; error / total = {pair['k_z']:+.2f}; "
+      f"mounts {pair['k_std_mounts']:.3g}, total {pair['k_std']:.3g}; "
+      f"error / total = {pair['k_z']:+.2f}; "
       f"error / noise part alone = {(pair['k'] - pair['k_true']) / pair['k_std_noise']:+.1f}")
 print(f"c = {pair['c']:.4g} +- {pair['c_std']:.2g} N m s/rad (true {pair['c_true']:.4g})")
 print(f"coupled FRAC min {r.summary['frac_min']:.4f}, natural frequencies within "
