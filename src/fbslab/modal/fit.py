@@ -8,8 +8,9 @@ Pipeline (every step vectorised over the frequency lines):
    scaling; this lets small-unit FRFs, e.g. rotations, weigh in the common denominator);
 3. poles for orders 1 .. ``max_order``: with two references or more the poly-reference LSCF
    (:mod:`fbslab.modal.plscf`: matrix denominator, participation vectors), with one
-   sdypy-EMA's LSCF (``get_poles``, references stacked as extra outputs); a band far from
-   0 Hz is zoomed (:mod:`fbslab.modal.poles`);
+   sdypy-EMA's LSCF estimator (``get_poles``'s, computed for all orders from one
+   factorisation; references stacked as extra outputs); a band far from 0 Hz is zoomed
+   (:mod:`fbslab.modal.poles`);
 4. automatic stabilisation picking (:mod:`fbslab.modal.picker`: stability, clustering with
    1 - MAC, evidence and significance tests, coincident clusters merged);
 5. output-error refinement of the picked poles (:func:`fbslab.modal.lsfd.refine_poles`),
@@ -77,7 +78,8 @@ class FitInfo(Record):
     Attributes
     ----------
     estimator : str
-        Pole estimator that ran: pLSCF (poly-reference) or sdypy-EMA's LSCF.
+        Pole estimator that ran: pLSCF (poly-reference), the bilinear pLSCF, or the
+        single-reference LSCF (fbslab's all-orders computation or sdypy-EMA's own).
     max_order, min_orders : int
         Highest model order of the stabilisation, and the orders a cluster had to populate.
     max_order_auto : dict or None

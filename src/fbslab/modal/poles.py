@@ -1,4 +1,4 @@
-"""LSCF poles over a range of model orders, computed by sdypy-EMA (``Model.get_poles``).
+"""LSCF poles over a range of model orders: sdypy-EMA's estimator (``Model.get_poles``).
 
 The least-squares complex-frequency (LSCF) estimator fits a common-denominator model in the
 z-domain (Guillaume, Verboven, Vanlanduit, Van der Auweraer, Peeters, "A poly-reference
