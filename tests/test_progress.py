@@ -89,7 +89,7 @@ def test_quick_blocks_draw_nothing_slow_ones_do(monkeypatch):
     assert s.getvalue().rstrip(" ").endswith("done, 0.6 s\n")
 
 
-# ---- the verbs (h11-progress): a line per streamed chunk on a terminal, nothing in a pipe
+# ---- the verbs: a line per streamed chunk on a terminal, nothing in a pipe
 
 def _chain_files(tmp_path):
     """Two 3-mass chains A and B (120 lines), one file each."""

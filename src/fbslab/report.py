@@ -131,8 +131,9 @@ def _figures(outdir: Path, result: RunResult, path_for: PathFor) -> dict[str, st
         geo = result.joint.summary.get("geometric_uncertainty")
         if geo:  # the panels' error bars are the identification's own (noise)
             k0 = result.joint.summary["pairs"][0]
+            mounts = " and mounts" if k0.get("k_std_mounts") is not None else ""
             title += (f"\npanels: noise-only error bars\n"
-                      f"with the stated geometry: k ± {k0['k_std']:.3g}")
+                      f"with the stated geometry{mounts}: k ± {k0['k_std']:.3g}")
         fig = joint_figure(result.joint.estimate, result.joint.truth, title=title)
         save(fig, "joint")
     return paths

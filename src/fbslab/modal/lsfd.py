@@ -815,7 +815,7 @@ SUBBAND_MIN_LINES = 64
 #: insignificant one instead (a flat valley: the choice depends on the path and on the lines
 #: outside the window); three neighbouring modes then move by 0.7-1.9 of their standard
 #: errors, and the one-reference close-pair test of tests/test_modal.py gets the warning for
-#: such a ghost (the same six modes). Measurements: /work/notes/h13-subband.md.
+#: such a ghost (the same six modes). Measurements: README, *Modal identification*, Speed.
 SUBBAND = False
 
 
