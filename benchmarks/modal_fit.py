@@ -15,7 +15,8 @@ as locations, ``get_poles(N)`` and ``get_constants`` at the true frequencies (ha
 
 Part 2, acceptance (``--accept``): close pairs, heavy damping, 30 modes in band, 5 % noise,
 pure noise; found/spurious modes, worst errors on the modes with peak SNR >= 10, and the
-ratio ||measured - truth|| / ||regenerated - truth||.
+ratio ||measured - truth|| / ||regenerated - truth||; for the 10 % damping rows, the Cramér-Rao
+bound (:mod:`fbslab.modal.crb`) of every mode missed or outside the target.
 
 Run: ``python benchmarks/modal_fit.py [--accept] [--coverage] [--householder]`` (sets
 OMP_NUM_THREADS=1 first; ``--coverage``: the standard errors of the fitted poles over 100
@@ -172,8 +173,55 @@ def peak_snr(model, frf, level):
     return np.max(np.abs(exact[k]) / sig[None], axis=(1, 2)), exact
 
 
+def edge_bound_note(name, model, frf, mm, level, snr, f_tol=5e-3, z_tol=0.15) -> list[str]:
+    """Cramér-Rao bound (:mod:`fbslab.modal.crb`) at the exact poles and residues, for each
+    mode of peak SNR >= 10 that ``mm`` misses or gets outside (``f_tol``, ``z_tol``): the
+    smallest standard errors of any unbiased estimator of the pole-residue model with no
+    residual term and rank-one residues (shape x participation: the lowest bound), with free
+    residues (what LSFD fits), and with free residues and the fit's residual terms (mass
+    line, stiffness polynomial of order 3); the chance that an efficient (unbiased, Gaussian,
+    at the bound) estimator falls within the target is ``erf(tol / (std sqrt 2))``, printed at
+    the lowest bound and at the free-residue one."""
+    from math import erf
+
+    from fbslab.modal._cases import true_poles
+    from fbslab.modal.crb import pole_crb
+    from fbslab.modal.lsfd import lsfd
+
+    lam = true_poles(model)
+    fn, zt = np.abs(lam) / (2 * np.pi), -lam.real / np.abs(lam)
+    exact = model.frf(frf.freq, frf.outputs, frf.inputs, quantity=frf.quantity).data
+    H2d = exact.reshape(frf.freq.size, -1)
+    omega = 2 * np.pi * frf.freq
+    R = lsfd(lam, omega, H2d, frf.quantity, False, 0)[0]  # exact residues (to round-off)
+    v = RelativeRMSNoise(level).variance(exact).reshape(frf.freq.size, -1)[0]
+    shape = (len(frf.outputs), len(frf.inputs))
+    bounds = [pole_crb(lam, R, omega, v, frf.quantity, lo, nu, shape=sh) for lo, nu, sh in
+              ((False, 0, shape), (False, 0, None), (True, 4, None))]
+    out = []
+    for k in np.flatnonzero(snr >= 10):
+        j = int(np.argmin(np.abs(mm.frequencies_hz - fn[k]))) if mm.n_modes else -1
+        df = mm.frequencies_hz[j] / fn[k] - 1 if j >= 0 else np.inf
+        dz = mm.damping_ratios[j] / zt[k] - 1 if j >= 0 else np.inf
+        if abs(df) < 0.01 and abs(df) <= f_tol and abs(dz) <= z_tol:
+            continue
+        got = (f"found {mm.frequencies_hz[j]:.2f} Hz / {100 * mm.damping_ratios[j]:.2f} %"
+               if abs(df) < 0.01 else "missed")
+        sf = [b.frequency_std_hz[k] / fn[k] for b in bounds]
+        sz = [b.damping_std[k] / zt[k] for b in bounds]
+        out.append(f"  {name}: {fn[k]:.2f} Hz ({got}): CRB std f {sf[0]:.2%} / {sf[1]:.2%} / "
+                   f"{sf[2]:.2%}, zeta {sz[0]:.1%} / {sz[1]:.1%} / {sz[2]:.1%} (rank-one "
+                   "residues / free residues / the fit's model); an efficient estimator at the "
+                   f"lowest bound meets |f err| <= {f_tol:.1%} with probability "
+                   f"{erf(f_tol / sf[0] / 2**0.5):.2f} ({erf(f_tol / sf[1] / 2**0.5):.2f} with "
+                   f"free residues), |zeta err| <= {z_tol:.0%} with "
+                   f"{erf(z_tol / sz[0] / 2**0.5):.2f} ({erf(z_tol / sz[1] / 2**0.5):.2f})")
+    return out
+
+
 def accept() -> None:
     rows = []
+    notes = []
     tw = twin_chains(3, 0.005, 0.005)
     f_tw = frequency_grid(1.0, 600.0, 0.25)
     heavy = dense_network(10, 0.10, seed=5)
@@ -209,6 +257,8 @@ def accept() -> None:
         gain = np.linalg.norm(frf.data - exact) / np.linalg.norm(reg - exact)
         rows.append((name, a[0], spur, a[2], a[3], gain, len(mm.info.unresolved),
                      len(w), t))
+        if name.startswith("zeta 10 %"):  # the bound of the modes not within the target
+            notes += edge_bound_note(name, m, frf, mm, level, snr)
     rng = np.random.default_rng(0)
     fq = frequency_grid(1.0, 1000.0, 1.0)
     for n_in in (1, 3):
@@ -227,6 +277,10 @@ def accept() -> None:
     print("found: modes with peak SNR >= 10 found (1 % window); errors over those; spur: "
           "reported modes matching no true mode; gain: ||meas - truth|| / ||regen - truth||; "
           "unres: bands warned as unresolved.")
+    if notes:
+        print("Cramér-Rao bound at the exact poles of the modes missed or outside the target "
+              "(fbslab.modal.crb):")
+        print("\n".join(notes))
 
 
 if __name__ == "__main__":

@@ -192,8 +192,9 @@ def test_fit_with_the_arc_estimator_on_the_heavily_damped_case(heavy):
     """``fit(..., estimator="arc")`` on the acceptance case (1 % noise, seed 3): the picker
     consumes the arc poles; the eight modes below 120 Hz within 0.5 % in frequency and 15 % in
     damping, every reported mode a distinct true mode (none spurious), and near the upper edge
-    nothing but the 156.97 Hz mode within 0.5 % / 15 % (149.47 Hz, 0.48 half-widths below it,
-    is not identifiable at this noise: it must not be reported wrong)."""
+    the 156.97 Hz mode within 0.5 % / 15 % (found since the edge pseudo-pole test compares the
+    models at their own optima) and nothing else (149.47 Hz, 0.48 half-widths below it, is not
+    identifiable at this noise, tests/test_modal_edge.py: it must not be reported wrong)."""
     import warnings
 
     from fbslab.modal import fit
@@ -211,4 +212,4 @@ def test_fit_with_the_arc_estimator_on_the_heavily_damped_case(heavy):
     assert np.all(np.abs(mm.frequencies_hz / fn[k] - 1) < 5e-3)
     assert np.all(np.abs(mm.damping_ratios / zt[k] - 1) < 0.15)
     assert set(range(8)) <= set(k.tolist())  # the eight modes below 120 Hz
-    assert set(k.tolist()) <= set(range(8)) | {9}  # never 149.47 Hz (index 8)
+    assert set(k.tolist()) == set(range(8)) | {9}  # 156.97 Hz, never 149.47 Hz (index 8)

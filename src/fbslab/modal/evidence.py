@@ -24,7 +24,9 @@ missed mode (a few lines of large residual) from inflating it.
 The drop of RSS without recomputing the fit: with the column-scaled real design ``X = Q R``
 and ``z = Q^T y``, the residual without the columns ``g`` grows by ``|| U_g^T z ||^2``,
 ``U_g`` an orthonormal basis of the columns ``g`` of ``R^-T`` (as in
-:func:`fbslab.modal.lsfd._downdated_significance`).
+:func:`fbslab.modal.lsfd._downdated_significance`). The basis, and the orthonormal factor
+when the LSFD or the significance of the same model computed it, come from the design kept
+for the pole set (:func:`fbslab.modal.lsfd._design`).
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ import numpy as np
 import scipy.linalg as sla
 from scipy.stats import chi2
 
-from .lsfd import basis
+from .lsfd import _coordinates, _design
 from .varpro import orthonormal_factor
 
 __all__ = ["evidence", "evidence_threshold", "noise_variance", "EVIDENCE_ALPHA"]
@@ -107,14 +109,18 @@ def evidence(
     poles = np.asarray(poles, complex)
     fixed = np.zeros(0, complex) if fixed is None else np.asarray(fixed, complex)
     m, M = poles.size, poles.size + fixed.size
-    G = basis(np.concatenate([poles, fixed]), omega, quantity, lower, n_upper)
+    # the basis of this pole set, shared with the LSFD and significance of the same model
+    # (fbslab.modal.lsfd._design); its orthonormal factor when one of them computed it
+    d = _design(np.concatenate([poles, fixed]), omega, quantity, lower, n_upper)
     n = Hw.shape[0]
-    P = np.concatenate([G.real, G.imag], axis=0)
+    P = d.P
     rhs = np.concatenate([Hw.real, Hw.imag], axis=0)
-    N = P.T @ P
-    sc = np.sqrt(np.diag(N))
-    sc[sc == 0] = 1.0
-    R = _gram_factor(N / sc[:, None] / sc[None, :])
+    R = None
+    if d.Q is None:
+        N = P.T @ P
+        sc = np.sqrt(np.diag(N))
+        sc[sc == 0] = 1.0
+        R = _gram_factor(N / sc[:, None] / sc[None, :])
     if R is not None:
         # well conditioned: z = Q^T y = R^-T (P/sc)^T y and the residual y - (P/sc) R^-1 z
         # from the Gram matrix, a third of the work of the orthonormal factor
@@ -128,8 +134,11 @@ def evidence(
         z += dz
         e -= P @ (sla.solve_triangular(R, dz, lower=False) / sc[:, None])
     else:
-        Q, R, _ = orthonormal_factor(P / sc)  # CholeskyQR2 (Householder fallback)
-        z = Q.T @ rhs
+        if d.Q is None:  # CholeskyQR2 (Householder fallback), kept with the design
+            Q, R, _ = orthonormal_factor(P / d.sc)
+            d._qr = (Q, R, None)
+        Q, R = d.Q, d.R
+        z = _coordinates(d, Hw, rhs)  # Q^T rhs, shared with the significance of the model
         e = rhs - Q @ z
     sigma2 = noise_variance(e[:n] + 1j * e[n:], P.shape[1])
     sigma2 = np.where(sigma2 > 0, sigma2, np.finfo(float).tiny)
@@ -165,20 +174,26 @@ def solo_evidence(
     ndarray, shape (m,)
     """
     poles = np.asarray(poles, complex)
-    Gm = basis(poles, omega, quantity, False, 0)  # (n, 2m)
-    Gr = basis(np.zeros(0, complex), omega, quantity, lower, n_upper)
-    Pm = np.concatenate([Gm.real, Gm.imag], axis=0)
-    Pm = Pm / np.linalg.norm(Pm, axis=0)
+    m = poles.size
+    # the columns of basis(poles, ..., False, 0) and basis([], ..., lower, n_upper): those of
+    # the design of the poles with the residual terms, shared with evidence() when it tested
+    # the same poles (fbslab.modal.lsfd._design; the same numbers, column by column)
+    d = _design(poles, omega, quantity, lower, n_upper)
+    Pm = d.P[:, :2 * m] / d.sc[:2 * m]
     rhs = np.concatenate([Hw.real, Hw.imag], axis=0)
-    if Gr.shape[1]:
-        Pr = np.concatenate([Gr.real, Gr.imag], axis=0)
-        Qr = np.linalg.qr(Pr / np.linalg.norm(Pr, axis=0))[0]
+    if d.P.shape[1] > 2 * m:
+        Qr = np.linalg.qr(d.P[:, 2 * m:] / d.sc[2 * m:])[0]
         Pm = Pm - Qr @ (Qr.T @ Pm)
         rhs = rhs - Qr @ (Qr.T @ rhs)
-    m = poles.size
-    g = np.stack([Pm[:, :m], Pm[:, m:]], axis=-1)  # (2n, m, 2)
-    G2 = np.einsum("kma,kmb->mab", g, g)  # (m, 2, 2)
-    b = np.einsum("kma,kc->mac", g, rhs)  # (m, 2, n_c)
+    # G2[r] = g_r^T g_r and b[r] = g_r^T y with g_r = [Pm[:, r], Pm[:, m + r]] (2n x 2):
+    # column dot products and one matrix product (no einsum over the lines)
+    a2 = np.einsum("ki,ki->i", Pm, Pm)
+    ab = np.einsum("ki,ki->i", Pm[:, :m], Pm[:, m:])
+    G2 = np.empty((m, 2, 2))
+    G2[:, 0, 0], G2[:, 1, 1] = a2[:m], a2[m:]
+    G2[:, 0, 1] = G2[:, 1, 0] = ab
+    Pb = Pm.T @ rhs  # (2m, n_c)
+    b = np.stack([Pb[:m], Pb[m:]], axis=1)  # (m, 2, n_c)
     G2 = G2 + 1e-14 * np.trace(G2, axis1=1, axis2=2)[:, None, None] * np.eye(2)
     x = np.linalg.solve(G2, b)
     return np.einsum("mac,mac,c->m", b, x, 1.0 / sigma2)

@@ -18,7 +18,9 @@ Pipeline (every step vectorised over the frequency lines):
    line, stiffness polynomial, the residual poles, and the pseudo-poles of each band edge);
    the pseudo-poles of an edge that fail :func:`fbslab.modal.lsfd.pseudo_pole_test` (Akaike
    criterion: they cost more variance than the bias they remove) are left out and the poles
-   refined again;
+   refined again; where a pole lies within their reach (a broad mode next to the edge, which
+   they can take over) the models with and without them are compared each at its own
+   optimum (:func:`fbslab.modal.lsfd.pseudo_pole_test_at_optima`);
 6. residues, lower residual and upper residuals at the refined poles from our own joint LSFD
    (:func:`fbslab.modal.lsfd.lsfd`); with ``SDYPY_LSFD_CHECK`` cross-checked by sdypy-EMA's
    ``get_constants`` on the data less the residual-pole and higher upper-residual terms
@@ -54,11 +56,14 @@ from ..frf import FRF
 from .arc import ArcPoles, arc_poles
 from .evidence import EVIDENCE_ALPHA, drop_unevident, evidence, evidence_threshold
 from .lsfd import (
+    _DESIGNS,
     drop_insignificant,
     ema_constants,
     lsfd,
     pseudo_pole_test,
+    pseudo_pole_test_at_optima,
     pseudo_poles,
+    pseudo_poles_can_absorb,
     refine_poles,
     significance,
     synthesise,
@@ -601,6 +606,33 @@ def _fit_once(
                 pseudo_l = np.concatenate([np.zeros(0, complex)]
                                           + [sides_l[k] for k in sides if test[k]["keep"]])
                 poles, rinfo = run(fixed)
+            # the test above is made at poles refined WITH the pseudo-poles: a broad mode next
+            # to an edge is then partly absorbed by them, and they pass because the mode is
+            # spoilt. Where they can absorb one (a pole within PSEUDO_CLEARANCE half-widths of
+            # a pseudo-pole: fbslab.modal.lsfd.pseudo_poles_can_absorb), the two models are
+            # compared each at its own optimum (one more refinement per such edge)
+            kept = [k for k in sides if sides[k].size and test[k]["keep"]]
+            for side in kept:
+                if not pseudo_poles_can_absorb(sides[side], np.concatenate(
+                        [poles0[~ghost], poles[~ghost]])):
+                    continue
+                rest = np.concatenate([np.zeros(0, complex)]
+                                      + [sides[k] for k in kept if k != side])
+                try:
+                    poles_wo, rinfo_wo = run(rest)
+                except (FitError, np.linalg.LinAlgError):  # keep the plain test's answer
+                    continue
+                fair = pseudo_pole_test_at_optima(
+                    rinfo["cost_end"], rinfo_wo["cost_end"], Hw, poles.size + fixed.size,
+                    int(np.sum(~ghost)), sides[side].size, lower_residual, n_upper)
+                test[side].update(fair)
+                if not fair["keep"]:
+                    test[side]["keep"] = False
+                    kept = [k for k in kept if k != side]
+                    fixed = rest
+                    pseudo_l = np.concatenate([np.zeros(0, complex)]
+                                              + [sides_l[k] for k in kept])
+                    poles, rinfo = poles_wo, rinfo_wo
         rinfo["reverted"] = [int(np.flatnonzero(~ghost)[k]) for k in rinfo["reverted"]]
         rinfo["at_bound"] = [int(np.flatnonzero(~ghost)[k]) for k in rinfo["at_bound"]]
         info.refinement = rinfo
@@ -757,10 +789,12 @@ def _fit_once(
     err = np.sqrt(np.mean(np.abs(fitted - H2d) ** 2, axis=0)) / rms
     info.relative_rms_misfit = float(np.sqrt(np.mean(err**2)))
     info.relative_rms_misfit_max = float(err.max())
-    s_n = significance(np.concatenate([poles, edge]), omega, Hw, frf.quantity, lower_residual,
-                       n_upper)[:m]
+    # (with the pseudo-poles first: the model of the LSFD above, its factor shared, and the
+    # one without them derived from it: fbslab.modal.lsfd._factor)
     s_p = significance(np.concatenate([poles, edge]), omega, Hw, frf.quantity, lower_residual,
                        n_upper, fixed[edge.size:])[:m]
+    s_n = significance(np.concatenate([poles, edge]), omega, Hw, frf.quantity, lower_residual,
+                       n_upper)[:m]
     info.significance = [float(x) for x in s_n]
     info.significance_with_pseudo_poles = [float(x) for x in s_p]
     residues = R_all[:, :m].reshape(n_out, n_in, m)
@@ -793,15 +827,17 @@ def _fit_once(
                 setattr(info, key, [getattr(info, key)[k] for k in rep])
     scaled = scale_shapes(residues, frf.outputs, frf.inputs)
     dofs, shapes = scaled if scaled is not None else ((), None)
+    # standard errors of the poles (fbslab.modal.uncertainty; on the final LSFD's factor)
+    pole_cov = pole_uncertainty(poles, fixed, omega, H2d, 1.0 / rms, frf.quantity,
+                                lower_residual, n_upper).covariance if refine else None
+    _DESIGNS.clear()  # the designs kept for this fit's stages (fbslab.modal.lsfd._design)
     return ModalModel(
         poles=poles, residues=residues, lower_residual=LR.reshape(n_out, n_in),
         upper_residual=UR.reshape(n_out, n_in, n_upper), outputs=frf.outputs, inputs=frf.inputs,
         band=(lo, hi), quantity=frf.quantity, dofs=dofs, shapes=shapes, stabilisation=stab,
         info=info, residual_poles=fixed,
         residual_residues=R_all[:, m:].reshape(n_out, n_in, fixed.size),
-        # standard errors of the poles (fbslab.modal.uncertainty)
-        pole_covariance=pole_uncertainty(poles, fixed, omega, H2d, 1.0 / rms, frf.quantity,
-                                         lower_residual, n_upper).covariance if refine else None,
+        pole_covariance=pole_cov,
     )
 
 
@@ -834,8 +870,10 @@ def _split_merged(ids, poles, poles0, ghost, stab, omega, H2d, Hw, rms, quantity
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             try:
+                # stop_at_bound: a pole on its bound rejects the split below, whatever the
+                # further passes would do to the other pole
                 p2, ri = refine_poles(start, omega, H2d, 1.0 / rms, quantity, lower, n_upper,
-                                      zeta_max=opt.zeta_max, fixed=held)
+                                      zeta_max=opt.zeta_max, fixed=held, stop_at_bound=True)
             except (FitError, np.linalg.LinAlgError):
                 continue
         if ri["reverted"] or ri["at_bound"] or abs(p2[0] - p2[1]) < 1e-6 * abs(p2[0]):
@@ -1064,7 +1102,41 @@ def lsfd_condition(poles, fixed, omega, quantity, lower, n_upper) -> float:
     The residual terms (mass line, stiffness polynomial, pseudo-poles) are projected out first:
     they are deliberately redundant with one another (a fixed rational basis), which inflates
     the condition number of the whole matrix without harming the residues of the modes.
+
+    From the triangular factor of the whole column-scaled design, shared with the final LSFD
+    (:func:`fbslab.modal.lsfd._design`: ``P / sc = Q R``): with the residual columns first,
+    ``R Pi = Q' R'`` (a QR of the small p x p matrix), the modal columns less their
+    projection on the residual ones are ``Q Q'_m R'_mm``, so the condition number is that of
+    ``R'_mm``: no SVD of the lines x basis matrix. When the residual block is so redundant
+    (``cond(R'_rr) > RESIDUAL_COND_MAX``) that its span is not resolved to round-off, the
+    SVD of the residual columns with a rank cut decides, as before
+    (:func:`_lsfd_condition_svd`).
     """
+    from .lsfd import _design, _factor
+
+    m, M = poles.size, poles.size + fixed.size
+    _, R = _factor(_design(np.concatenate([poles, fixed]), omega, quantity, lower, n_upper))
+    mod = np.concatenate([np.arange(m), M + np.arange(m)])
+    res = np.setdiff1d(np.arange(R.shape[1]), mod)
+    R2 = np.linalg.qr(R[:, np.concatenate([res, mod])], mode="r")
+    ok = True
+    if res.size:
+        sr = np.linalg.svd(R2[:res.size, :res.size], compute_uv=False)
+        ok = bool(sr[-1] > 0 and sr[0] / sr[-1] <= RESIDUAL_COND_MAX)
+    if ok:
+        sv = np.linalg.svd(R2[res.size:, res.size:], compute_uv=False)
+        return float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
+    return _lsfd_condition_svd(poles, fixed, omega, quantity, lower, n_upper)
+
+
+#: Largest condition number of the (column-scaled) residual-term block for which
+#: :func:`lsfd_condition` projects through the QR factor (the SVD's rank cut, 1e-12, is
+#: then far: nothing would be cut).
+RESIDUAL_COND_MAX = 1e10
+
+
+def _lsfd_condition_svd(poles, fixed, omega, quantity, lower, n_upper) -> float:
+    """:func:`lsfd_condition` by SVDs of the lines x basis matrices (the reference)."""
     from .lsfd import basis
 
     Gm = basis(poles, omega, quantity, False, 0)

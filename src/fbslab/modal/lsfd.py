@@ -37,6 +37,7 @@ estimate, unbiased to first order under additive noise.
 
 from __future__ import annotations
 
+import threading
 import warnings
 from types import SimpleNamespace
 
@@ -89,16 +90,25 @@ def basis(
     """
     w = omega[:, None]
     q = _q(omega, quantity)[:, None]
+    m = np.size(poles)
+    out = np.empty((omega.size, 2 * m + 2 * int(lower) + 2 * n_upper), complex)
+    # written in place (the same numbers as q (a + b) and 1j q (a - b), fewer temporaries)
     a = 1.0 / (1j * w - poles[None, :])
     b = 1.0 / (1j * w - np.conj(poles)[None, :])
-    cols = [q * (a + b), 1j * q * (a - b)]
+    np.add(a, b, out=out[:, :m])
+    out[:, :m] *= q
+    np.subtract(a, b, out=out[:, m:2 * m])
+    out[:, m:2 * m] *= 1j * q
+    k0 = 2 * m
     if lower:
         cl = -q / w**2
-        cols += [cl, 1j * cl]
+        out[:, k0:k0 + 1], out[:, k0 + 1:k0 + 2] = cl, 1j * cl
+        k0 += 2
     for k in range(n_upper):
         cu = q * (1j * w) ** k
-        cols += [cu, 1j * cu]
-    return np.concatenate(cols, axis=1)
+        out[:, k0:k0 + 1], out[:, k0 + 1:k0 + 2] = cu, 1j * cu
+        k0 += 2
+    return out
 
 
 def _unpack(coef: np.ndarray, m: int, lower: bool, n_upper: int):
@@ -133,6 +143,158 @@ def _solve(G: np.ndarray, Y: np.ndarray, rhs: np.ndarray | None = None):
     sv = np.linalg.svd(Rm, compute_uv=False)  # cond(P / s) = cond(Rm): Q is orthonormal
     cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
     return c, Q, s, cond
+
+
+#: Designs kept by :func:`_design` (the most recent first).
+DESIGN_CACHE_SIZE = 3
+_DESIGNS: list[tuple[tuple, _Design]] = []
+_DESIGNS_LOCK = threading.Lock()  # fits in threads share the list (each entry is immutable
+# once set: its parts are stored as whole tuples, never half-written)
+
+
+class _Design:
+    """The design of one pole set (:func:`_design`), each part computed on first use.
+
+    ``G`` (n_f, p) complex (:func:`basis`), ``P = [Re G; Im G]``, ``sc`` its column norms,
+    ``Q, R`` the factor ``P / sc = Q R`` (:func:`_factor`). A part computed twice by two
+    threads is the same numbers; the factor and the kept coordinates are stored as one tuple
+    each (one reference assignment), so a reader never sees a half of them.
+    """
+
+    def __init__(self, key: tuple, poles: np.ndarray, omega: np.ndarray, quantity: str,
+                 lower: bool, n_upper: int) -> None:
+        self.key, self.poles, self.omega = key, poles, omega
+        self.quantity, self.lower, self.n_upper = quantity, lower, n_upper
+        self._G: np.ndarray | None = None
+        self._P: np.ndarray | None = None
+        self._sc: np.ndarray | None = None
+        # (Q, R, parent): parent (e, Q') when Q = e.Q Q' (:func:`_factor`), else None
+        self._qr: tuple | None = None
+        self._zc: tuple | None = None  # (Y, z): z = Q^T [Re Y; Im Y] for the data Y
+
+    @property
+    def Q(self) -> np.ndarray | None:
+        return None if self._qr is None else self._qr[0]
+
+    @property
+    def R(self) -> np.ndarray | None:
+        return None if self._qr is None else self._qr[1]
+
+    @property
+    def parent(self) -> tuple | None:
+        return None if self._qr is None else self._qr[2]
+
+    @property
+    def G(self) -> np.ndarray:
+        if self._G is None:
+            self._G = basis(self.poles, self.omega, self.quantity, self.lower, self.n_upper)
+        return self._G
+
+    @property
+    def P(self) -> np.ndarray:
+        if self._P is None:
+            self._P = np.concatenate([self.G.real, self.G.imag], axis=0)
+        return self._P
+
+    @property
+    def sc(self) -> np.ndarray:
+        if self._sc is None:
+            sc = np.linalg.norm(self.P, axis=0)
+            sc[sc == 0] = 1.0
+            self._sc = sc
+        return self._sc
+
+
+def _design(poles: np.ndarray, omega: np.ndarray, quantity: str, lower: bool,
+            n_upper: int) -> _Design:
+    """The basis of a pole set and its column-scaled real factor, built once per pole set.
+
+    One fit evaluates the same model several times (the final LSFD, the significance with
+    the pseudo-poles, the evidence and :func:`fbslab.modal.fit.lsfd_condition` all use the
+    poles, residual poles and residual terms of the final model; the picker's evidence and
+    significance the same candidates): the basis ``G`` (:func:`basis`), ``P = [Re G; Im G]``,
+    its column norms ``sc`` and ``P / sc = Q R`` (:func:`_factor`) are kept for the last
+    ``DESIGN_CACHE_SIZE`` pole sets, keyed by the exact bytes of the poles and the lines:
+    a reuse gives bit for bit what a recomputation gives.
+    """
+    poles = np.ascontiguousarray(poles, complex)
+    omega = np.ascontiguousarray(omega, float)
+    key = (poles.tobytes(), omega.tobytes(), str(quantity), bool(lower), int(n_upper))
+    with _DESIGNS_LOCK:
+        for k, (kk, d) in enumerate(_DESIGNS):  # at most DESIGN_CACHE_SIZE entries
+            if kk == key:
+                _DESIGNS.insert(0, _DESIGNS.pop(k))
+                return d
+        d = _Design(key, poles, omega, quantity, lower, n_upper)
+        _DESIGNS.insert(0, (key, d))
+        del _DESIGNS[DESIGN_CACHE_SIZE:]
+    return d
+
+
+def _columns_in(d: _Design, e: _Design) -> np.ndarray | None:
+    """Indices of the basis columns of ``d`` among those of ``e`` when every pole of ``d`` is
+    a pole of ``e`` (same lines and residual terms), else None."""
+    if e.key[1:] != d.key[1:] or e.poles.size < d.poles.size:
+        return None
+    pos = {complex(x): k for k, x in enumerate(e.poles)}
+    idx = [pos.get(complex(x), -1) for x in d.poles]
+    if min(idx, default=0) < 0 or len(set(idx)) < len(idx):
+        return None
+    idx = np.array(idx, int)
+    Me, Md = e.poles.size, d.poles.size
+    n_res = (2 if d.lower else 0) + 2 * d.n_upper
+    cols = np.concatenate([idx, Me + idx, 2 * Me + np.arange(n_res)])
+    return cols if cols.size == 2 * Md + n_res else None
+
+
+def _factor(d: _Design) -> tuple[np.ndarray, np.ndarray]:
+    """``Q, R`` of ``P / sc`` of a :func:`_design`, computed once.
+
+    When a kept design ``e`` holds all of ``d``'s poles and has its factor, ``d``'s comes from
+    it: with ``d``'s columns first, ``(P_e / sc_e) Pi = Q_e (R_e Pi) = (Q_e Q') R'`` (a QR of
+    the small p x p matrix ``R_e Pi``), so ``P_d / sc_d = (Q_e Q'_:d) R'_dd``: an orthonormal
+    factor of ``d`` (a product of two), with the backward error of ``e``'s, and no basis and
+    no factorisation of the lines x basis matrix of ``d``.
+    """
+    qr = d._qr
+    if qr is not None:
+        return qr[0], qr[1]
+    with _DESIGNS_LOCK:
+        kept = [e for _, e in _DESIGNS if e is not d and e._qr is not None]
+    for e in kept:  # at most DESIGN_CACHE_SIZE entries
+        cols = _columns_in(d, e)
+        if cols is None:
+            continue
+        Qe, Re_, _ = e._qr
+        rest = np.setdiff1d(np.arange(Re_.shape[1]), cols)
+        Qs, Rs = np.linalg.qr(Re_[:, np.concatenate([cols, rest])])
+        k = cols.size
+        d._sc = e.sc[cols]
+        d._qr = (Qe @ Qs[:, :k], Rs[:k, :k], (e, Qs[:, :k]))
+        return d._qr[0], d._qr[1]
+    Q, R, _ = orthonormal_factor(d.P / d.sc)  # CholeskyQR2, or Householder
+    d._qr = (Q, R, None)
+    return Q, R
+
+
+def _coordinates(d: _Design, Y: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """``z = Q^T rhs`` of a factored :func:`_design` for the data ``Y`` (``rhs = [Re Y; Im
+    Y]``), kept with the design for the same data object (the significance and evidence of
+    one model share it); for a design derived from a superset ``e`` (:func:`_factor`)
+    ``z = Q'^T (Q_e^T rhs)``, a p x p product, when ``e`` holds ``z`` for these data. The
+    data are recognised by identity (``Y is`` the array of the kept ``z``: the fit never
+    changes its data arrays in place)."""
+    zc = d._zc
+    if zc is not None and zc[0] is Y:
+        return zc[1]
+    par = d.parent
+    pz = None if par is None else par[0]._zc
+    if pz is not None and pz[0] is Y:
+        z = par[1].T @ pz[1]
+    else:
+        z = d.Q.T @ rhs
+    d._zc = (Y, z)
+    return z
 
 
 def _projection_residual(G: np.ndarray, Y: np.ndarray) -> np.ndarray:
@@ -184,8 +346,13 @@ def lsfd(
     cond : float
         Condition number of the (column-scaled) design matrix.
     """
-    G = basis(poles, omega, quantity, lower, n_upper)
-    c, _, _, cond = _solve(G, H2d)
+    # _solve's arithmetic on the shared design of this pole set (:func:`_design`)
+    d = _design(poles, omega, quantity, lower, n_upper)
+    Q, Rm = _factor(d)
+    rhs = np.concatenate([H2d.real, H2d.imag], axis=0)
+    c = np.linalg.lstsq(Rm, Q.T @ rhs, rcond=None)[0] / d.sc[:, None]
+    sv = np.linalg.svd(Rm, compute_uv=False)  # cond(P / s) = cond(Rm): Q is orthonormal
+    cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
     R, LR, UR = _unpack(c, poles.size, lower, n_upper)
     return R, LR, UR, cond
 
@@ -541,7 +708,9 @@ def significance(
 
     For mode r: the LSFD (all poles, residual terms, ``fixed`` pseudo-poles) is refitted
     without it (by downdating one QR of the full design, :func:`_downdated_significance`;
-    by true refits when that design is ill-conditioned); the increase of the squared
+    by true refits when that design is ill-conditioned; the design and its factor are those
+    kept for the pole set by :func:`_design`, shared with the LSFD and the evidence of the
+    same model, or derived from a kept superset, :func:`_factor`); the increase of the squared
     residual over the lines within
     ``+-max(SIGNIFICANCE_ZETAS * zeta_r, SIGNIFICANCE_MIN_WINDOW)`` (relative) of ``|lambda_r|``,
     summed over the FRF columns, divided by the energy of the data over the same lines,
@@ -577,7 +746,7 @@ def significance(
     poles = np.asarray(poles, complex)
     fixed = np.zeros(0, complex) if fixed is None else np.asarray(fixed, complex)
     m, M = poles.size, poles.size + fixed.size
-    G = basis(np.concatenate([poles, fixed]), omega, quantity, lower, n_upper)
+    d = _design(np.concatenate([poles, fixed]), omega, quantity, lower, n_upper)
     own = []
     for r in range(m):
         wr = abs(poles[r])
@@ -586,10 +755,10 @@ def significance(
     groups = [[r] for r in range(m)] if groups is None else [list(g) for g in groups]
     windows = [np.any([own[r] for r in g], axis=0) for g in groups]
     cols = [[r for r in g] + [M + r for r in g] for g in groups]
-    fast = _downdated_significance(G, Hw, cols, windows)
+    fast = _downdated_significance(None, Hw, cols, windows, d)
     if fast is not None:
         return fast
-    return _refitted_significance(G, Hw, cols, windows)
+    return _refitted_significance(d.G, Hw, cols, windows)
 
 
 #: Above this condition number of the column-scaled design, :func:`significance` refits
@@ -597,8 +766,9 @@ def significance(
 SIGNIFICANCE_DOWNDATE_COND = 1e8
 
 
-def _downdated_significance(G: np.ndarray, Hw: np.ndarray, groups: list[list[int]],
-                            windows: list[np.ndarray]) -> np.ndarray | None:
+def _downdated_significance(G: np.ndarray | None, Hw: np.ndarray, groups: list[list[int]],
+                            windows: list[np.ndarray],
+                            design: _Design | None = None) -> np.ndarray | None:
     """:func:`significance` from one QR of the full design (None if it is ill-conditioned).
 
     With the column-scaled real design ``X = Q R``, ``z = Q^T y`` and ``W = R^-T``, the
@@ -611,21 +781,34 @@ def _downdated_significance(G: np.ndarray, Hw: np.ndarray, groups: list[list[int
     ``U_g`` an orthonormal basis of the columns ``g`` of ``W``: a projection in the
     p-dimensional coefficient space per mode instead of a QR of the (2 n_freq, p) design,
     evaluated on the mode's window only. Agrees with the refit to round-off on
-    well-conditioned designs (``tests/test_modal.py``).
+    well-conditioned designs (``tests/test_modal.py``). ``design``: the :func:`_design` of
+    ``G`` (its factor is then computed once for all users; ``G`` may then be None).
     """
     n = Hw.shape[0]
-    P = np.concatenate([G.real, G.imag], axis=0)
-    sc = np.linalg.norm(P, axis=0)
-    sc[sc == 0] = 1.0
-    Q, R, _ = orthonormal_factor(P / sc)  # CholeskyQR2 (Householder fallback)
+    if design is None:
+        assert G is not None
+        P = np.concatenate([G.real, G.imag], axis=0)
+        sc = np.linalg.norm(P, axis=0)
+        sc[sc == 0] = 1.0
+        Q, R, _ = orthonormal_factor(P / sc)  # CholeskyQR2 (Householder fallback)
+    else:
+        Q, R = _factor(design)
     sv = np.linalg.svd(R, compute_uv=False)
     if not sv[-1] > sv[0] / SIGNIFICANCE_DOWNDATE_COND:
         return None
     W = np.linalg.solve(R.T, np.eye(R.shape[0]))  # R^-T (p x p; p is small)
     rhs = np.concatenate([Hw.real, Hw.imag], axis=0)
-    z = Q.T @ rhs
-    e = Q @ z
-    np.subtract(rhs, e, out=e)  # e = rhs - Q z, in place
+    z = Q.T @ rhs if design is None else _coordinates(design, Hw, rhs)
+    # the residual e = rhs - Q z on the lines of the windows only (the rest is never read:
+    # a (lines x p x n_cols) product saved where the windows leave lines out)
+    u = np.flatnonzero(np.any(windows, axis=0)) if windows else np.zeros(0, int)
+    if u.size > n // 2:
+        e = Q @ z
+        np.subtract(rhs, e, out=e)  # e = rhs - Q z, in place
+    else:
+        e = np.zeros_like(rhs)
+        for rows in (u, n + u):
+            e[rows] = rhs[rows] - Q[rows] @ z
     h2 = np.einsum("ij,ij->i", rhs, rhs)
     h2 = h2[:n] + h2[n:]  # data energy per line
     out = np.zeros(len(groups))
@@ -693,6 +876,90 @@ def prune_pseudo_poles(pseudo: np.ndarray, poles: np.ndarray) -> np.ndarray:
     return pseudo[~near.any(axis=1)]
 
 
+def pseudo_poles_can_absorb(pseudo: np.ndarray, poles: np.ndarray) -> bool:
+    """Can the pseudo-poles of one edge take part of a mode over? (trigger of the fair test)
+
+    True when a pseudo-pole lies within ``PSEUDO_CLEARANCE`` half-power half-widths
+    ``zeta_r omega_r`` of one of ``poles`` (the criterion of :func:`prune_pseudo_poles`): the
+    pseudo-pole's response then overlaps the mode's, the two are nearly collinear over the
+    band, and a refinement made with the pseudo-poles can move part of the mode into them.
+    Far from every pole (a lightly damped mode more than 3 half-widths from the nearest
+    pseudo-pole, 2 % beyond the edge) the pseudo-poles follow only the out-of-band dynamics
+    and :func:`pseudo_pole_test` at the poles refined with them is fair.
+
+    Parameters
+    ----------
+    pseudo : ndarray, shape (k,)
+        Pseudo-poles of one edge (rad/s).
+    poles : ndarray, shape (m,)
+        Poles of the model (rad/s).
+
+    Returns
+    -------
+    bool
+    """
+    pseudo = np.asarray(pseudo, complex)
+    return bool(pseudo.size and prune_pseudo_poles(pseudo, poles).size < pseudo.size)
+
+
+def pseudo_pole_test_at_optima(
+    cost_with: float,
+    cost_without: float,
+    Hw: np.ndarray,
+    n_poles: int,
+    n_free: int,
+    n_pseudo: int,
+    lower: bool = True,
+    n_upper: int = 1,
+) -> dict[str, float]:
+    """The Akaike test of :func:`pseudo_pole_test` between two models each at its own optimum.
+
+    ``pseudo_pole_test`` removes the pseudo-poles of an edge at the poles refined with them.
+    A broad mode next to that edge is then partly represented by the pseudo-poles (its pole
+    refined with them drifts, or stops on its search bound), and removing them at those poles
+    costs more than removing them and letting the poles move. The fair comparison is of the
+    two nested models at their own least-squares optima (the likelihood-ratio form of AIC,
+    Akaike 1974; Seber & Wild, *Nonlinear Regression*, 1989, section 5.3)::
+
+        (RSS_without - RSS_with) / sigma^2 > 2 p,   sigma^2 = RSS_with / (N - P)
+
+    with ``RSS = 2 cost`` of each refinement (:func:`refine_poles`, unit column weights),
+    ``p = 2 k n_cols`` the real parameters of the ``k`` pseudo-poles, ``N = 2 n_freq n_cols``
+    real equations and ``P`` all real parameters of the model with them (the linear
+    coefficients of every column, ``2 (n_poles + lower + n_upper)`` each, and the ``2 n_free``
+    pole parameters).
+
+    Parameters
+    ----------
+    cost_with, cost_without : float
+        ``cost_end`` of the refinements with and without the pseudo-poles of the edge.
+    Hw : ndarray, shape (n_freq, n_cols)
+        The weighted FRFs of the refinement (only the shape is used).
+    n_poles : int
+        Poles of the model with the pseudo-poles (modes, residual poles, every pseudo-pole).
+    n_free : int
+        Poles refined (free).
+    n_pseudo : int
+        Pseudo-poles of the edge tested.
+    lower, n_upper
+        Residual terms of the model.
+
+    Returns
+    -------
+    dict
+        ``keep`` (bool), ``gain_at_optima`` ((RSS_without - RSS_with) / sigma^2) and
+        ``penalty`` (2 p).
+    """
+    n_f, n_c = Hw.shape
+    n_eq = 2 * n_f * n_c
+    n_par = 2 * (n_poles + int(lower) + n_upper) * n_c + 2 * n_free
+    sigma2 = max(2.0 * cost_with / max(n_eq - n_par, 1), 1e-300)
+    gain = 2.0 * (cost_without - cost_with) / sigma2
+    penalty = 2.0 * (2 * n_pseudo * n_c)
+    return {"keep": bool(gain > penalty), "gain_at_optima": float(gain),
+            "penalty": float(penalty)}
+
+
 def drop_insignificant(
     poles: np.ndarray,
     omega: np.ndarray,
@@ -758,9 +1025,12 @@ def drop_insignificant(
     sig_p = np.full(poles.size, np.nan)
     while keep.any():  # one round per eliminated mode
         idx = np.flatnonzero(keep)
-        s_n = significance(poles[idx], omega, Hw, quantity, lower, n_upper, others)
+        # with the pseudo-poles first: the factor of the model without them is then derived
+        # from it (fbslab.modal.lsfd._factor), not computed again
         s_p = significance(poles[idx], omega, Hw, quantity, lower, n_upper,
-                           np.concatenate([others, pseudo])) if pseudo.size else s_n
+                           np.concatenate([others, pseudo])) if pseudo.size else None
+        s_n = significance(poles[idx], omega, Hw, quantity, lower, n_upper, others)
+        s_p = s_n if s_p is None else s_p
         sig[idx], sig_p[idx] = s_n, s_p
         score = np.maximum(s_n / threshold, s_p / (PSEUDO_SIGNIFICANCE * threshold))
         if partners is not None:
@@ -836,6 +1106,7 @@ def refine_poles(
     stat_tol: float = STAT_TOL,
     subband: bool | None = None,
     revert_pinned: bool = False,
+    stop_at_bound: bool = False,
 ):
     """Output-error least-squares refinement of the poles (variable projection).
 
@@ -877,6 +1148,11 @@ def refine_poles(
         the poles that did so; the others that touch a bound at that moment go on (used in
         the sub-bands: the poles are reverted one at a time, as the full refinement's passes
         do when the other poles are far from settled).
+    stop_at_bound : bool
+        End after the first pass that puts a pole on a bound (it is reverted and listed in
+        ``at_bound`` and ``reverted`` as usual), without refining the others again: for a
+        caller that rejects any refinement with a pole on its bound (e.g. the two-pole test
+        of :func:`fbslab.modal.fit._split_merged`), whose decision is then already made.
 
     Returns
     -------
@@ -919,6 +1195,7 @@ def refine_poles(
     x_all = np.clip(x_all, lo_all + 1e-12 * np.abs(lo_all), hi_all - 1e-12 * np.abs(hi_all))
     free = np.ones(m, bool)
     total = {"nfev": 0, "iterations": 0}
+    cost_last = None
     cost0 = None
     reverted: list[int] = []
     at_bound: list[int] = []
@@ -960,11 +1237,18 @@ def refine_poles(
         if attempt == 0:
             at_bound = sorted(set(at_bound) | set(k_edge))
         if not k_edge:
+            # the poles are the search's last accepted point: its cost is the one evaluated
+            # there (the same projection, factored by blocks, to round-off)
+            cost_last = res.get("cost_end")
             break
+        cost_last = None
         for k in k_edge:  # revert to the start and hold
             x_all[k], x_all[m + k] = poles.real[k] / scale, poles.imag[k] / scale
             free[k] = False
         reverted = sorted(set(reverted) | set(k_edge))
+        if stop_at_bound and not last:
+            res["status"] = "pole on bound (stopped)"
+            break
         if last:  # still on a bound after the last pass: kept at the start value too
             if res["status"] == "converged":
                 res["status"] = "converged (poles on bound reverted)"
@@ -972,8 +1256,11 @@ def refine_poles(
         if not free.any():
             break
     out = (x_all[:m] + 1j * x_all[m:]) * scale
-    cost_end = 0.5 * float(np.sum(_residual(np.concatenate([out, fixed]), omega, Yw, quantity,
-                                             lower, n_upper)[0] ** 2))
+    if m and cost_last is not None:
+        cost_end = float(cost_last)
+    else:
+        cost_end = 0.5 * float(np.sum(_residual(np.concatenate([out, fixed]), omega, Yw,
+                                                 quantity, lower, n_upper)[0] ** 2))
     return out, {"nfev": total["nfev"], "iterations": total["iterations"],
                  "cost_start": float(cost0 if cost0 is not None else cost_end),
                  "cost_end": cost_end, "status": res["status"], "at_bound": at_bound,
@@ -1106,6 +1393,7 @@ def normal_equations(
     scale: float,
     col_var: np.ndarray | None = None,
     rC: np.ndarray | None = None,
+    parts: tuple | None = None,
 ):
     """Gauss-Newton normal equations of the variable-projection problem (Kaufman's Jacobian).
 
@@ -1141,6 +1429,10 @@ def normal_equations(
     rC : ndarray, shape (2 n_freq, 2 m), optional
         ``r @ Cg.reshape(2 m, n_cols).T``, if the caller has it (:class:`_FixedSplit` forms it
         without the residual).
+    parts : tuple of 4 ndarrays, shape (m, n_freq), optional
+        :func:`_pole_parts` at ``lam`` (``a + b``, ``a - b``), if the caller has them: the
+        derivatives follow without a division (``a^2 + b^2 = ((a + b)^2 + (a - b)^2) / 2``,
+        ``a^2 - b^2 = (a + b)(a - b)``).
 
     Returns
     -------
@@ -1151,21 +1443,24 @@ def normal_equations(
     """
     m = lam.size
     n = omega.size
-    iw = 1j * omega[:, None]
-    a2 = 1.0 / (iw - lam[None, :])
-    a2 *= a2
-    b2 = 1.0 / (iw - np.conj(lam)[None, :])
-    b2 *= b2
     # derivatives of the basis columns (g1 = q (a + b), g2 = i q (a - b)): with u = q (a^2 +
     # b^2), v = i q (a^2 - b^2), d g1 / d sigma = u, d g2 / d sigma = v, d g1 / d omega_d = v,
     # d g2 / d omega_d = -u (Cauchy-Riemann): two distinct columns per pole, D2 = [u, v],
     # real stacked (Re(i z) = -Im z, Im(i z) = Re z), shape (2 n_f, 2 [j] m)
-    u, v = a2 + b2, a2 - b2
+    if parts is None:
+        parts = _pole_parts(lam, omega)
+    ur, ui, vr, vi = parts  # a + b = ur + i ui, a - b = vr + i vi, shape (m, n_f)
+    Ar = 0.5 * ((ur * ur + vr * vr) - (ui * ui + vi * vi))  # a^2 + b^2
+    Ai = ur * ui + vr * vi
+    Br = ur * vr - ui * vi  # a^2 - b^2
+    Bi = ur * vi + ui * vr
     if QUANTITIES[quantity]:
-        q = _q(omega, quantity)[:, None]
-        u, v = q * u, q * v
+        q = _q(omega, quantity)[None, :]
+        qr, qi = q.real, q.imag
+        Ar, Ai = Ar * qr - Ai * qi, Ar * qi + Ai * qr
+        Br, Bi = Br * qr - Bi * qi, Br * qi + Bi * qr
     D2 = np.empty((2 * n, 2 * m))
-    D2[:n, :m], D2[n:, :m], D2[:n, m:], D2[n:, m:] = u.real, u.imag, -v.imag, v.real
+    D2[:n, :m], D2[n:, :m], D2[:n, m:], D2[n:, m:] = Ar.T, Ai.T, -Bi.T, Br.T
     # E^T E = D^T D - (Q^T D)^T (Q^T D) (Q orthonormal); explicit if it cancels badly
     blocks = tuple(Q) if isinstance(Q, (tuple, list)) else (Q,)
     Bs = [Qb.T @ D2 for Qb in blocks]
@@ -1200,32 +1495,65 @@ def normal_equations(
 REORTH_DROP = 1 / np.sqrt(2)
 
 
-def _free_design(lam: np.ndarray, omega: np.ndarray, quantity: str):
+def _pole_parts(lam: np.ndarray, omega: np.ndarray):
+    """``a + b`` and ``a - b`` of every pole at every line, ``a = 1 / (i w - lam)``, ``b = 1 /
+    (i w - conj lam)``, in real arithmetic, each of shape (m, n_freq) (row per pole).
+
+    With ``den = (i w - lam)(i w - conj lam) = R + i I``, ``R = (w_d - w)(w_d + w) +
+    sigma^2`` (the product of two differences: no cancellation of ``|lam|^2 - w^2`` near
+    resonance), ``I = -2 sigma w``: ``a + b = 2 (i w - sigma) / den`` and ``a - b = 2 i w_d /
+    den``. One real reciprocal per entry instead of two complex divisions.
+
+    Returns
+    -------
+    ur, ui, vr, vi : ndarray, shape (m, n_freq)
+        ``a + b = ur + i ui``, ``a - b = vr + i vi``.
+    """
+    w = omega[None, :]
+    sg, wd = lam.real[:, None], lam.imag[:, None]
+    R = (wd - w) * (wd + w) + sg * sg
+    I = -2.0 * sg * w
+    h = R * R
+    h += I * I
+    np.divide(2.0, h, out=h)
+    R *= h  # (R - i I) h = 2 / den
+    I *= h
+    ur = w * I - sg * R
+    ui = w * R + sg * I
+    return ur, ui, wd * I, wd * R
+
+
+def _free_design(lam: np.ndarray, omega: np.ndarray, quantity: str, parts: bool = False):
     """Column-scaled real design of the pole columns, ``[Re G; Im G] / s`` (Fortran order).
 
     ``G`` = the pole columns of :func:`basis` (``q (a + b)``, ``i q (a - b)``), written
     into one real array (``Re(i z) = -Im z``, ``Im(i z) = Re z``) and scaled to unit column
-    norms ``s``.
+    norms ``s``; ``a + b`` and ``a - b`` from :func:`_pole_parts`.
 
     Returns
     -------
     X : ndarray, shape (2 n_freq, 2 m), Fortran order
     s : ndarray, shape (2 m,)
+    parts : tuple of 4 ndarrays, shape (m, n_freq)
+        Only with ``parts=True``: :func:`_pole_parts` (before the factor ``q``), for
+        :func:`normal_equations` at the same poles.
     """
     n, m = omega.size, lam.size
-    iw = 1j * omega[:, None]
-    a = 1.0 / (iw - lam[None, :])
-    b = 1.0 / (iw - np.conj(lam)[None, :])
-    u, v = a + b, a - b
+    pp = _pole_parts(lam, omega)
+    ur, ui, vr, vi = pp
     if QUANTITIES[quantity]:
-        q = _q(omega, quantity)[:, None]
-        u, v = q * u, q * v
-    X = np.empty((2 * n, 2 * m), order="F")
-    X[:n, :m], X[n:, :m], X[:n, m:], X[n:, m:] = u.real, u.imag, -v.imag, v.real
-    s = np.sqrt(np.einsum("ij,ij->j", X, X))
+        q = _q(omega, quantity)[None, :]
+        qr, qi = q.real, q.imag
+        ur, ui = ur * qr - ui * qi, ur * qi + ui * qr
+        vr, vi = vr * qr - vi * qi, vr * qi + vi * qr
+    XT = np.empty((2 * m, 2 * n))  # X^T, C order: X is Fortran order
+    XT[:m, :n], XT[:m, n:], XT[m:, :n], XT[m:, n:] = ur, ui, -vi, vr
+    s = np.sqrt(np.einsum("ij,ij->i", XT, XT))
     s[s == 0] = 1.0
-    X /= s
-    return X, s
+    XT /= s[:, None]
+    if parts:
+        return XT.T, s, pp
+    return XT.T, s
 
 
 #: Rows per block of the residual in :class:`_FixedSplit` (1024 x 180 doubles: 1.5 MB).
@@ -1260,7 +1588,10 @@ class _FixedSplit:
     least-squares solution. ``[Q_x, Q_f]`` spans the same space as the factor of the whole
     basis, so the residual is the same to round-off, at the cost of ``2 m`` columns instead
     of ``2 m + p_f``. ``Q`` is returned as the blocks ``(Q_x, Q_f)``, never concatenated
-    (:func:`normal_equations` takes either form).
+    (:func:`normal_equations` takes either form). The cost is ``(||r_f||^2 - ||Q_x^T
+    r_f||^2) / 2`` (no pass over the residual) where that difference's round-off is below
+    ``cost_rtol`` of the cost, i.e. where the free poles explain little of ``r_f`` (a pole
+    pair refined with every other pole held); otherwise it is summed from the residual.
     """
 
     def __init__(self, fixed, omega, Yw, quantity, lower, n_upper):
@@ -1276,15 +1607,22 @@ class _FixedSplit:
         else:
             self.Qf = np.zeros((self.Yr.shape[0], 0))
             self.rf = self.Yr
+        self.rf2 = _blocked_sumsq(self.rf)
+        #: Relative accuracy the caller needs of the cost (:func:`_levenberg_marquardt`: a
+        #: hundredth of the cost change of a ``stat_tol`` standard-error step, ``stat_tol^2
+        #: cost / n_dof``); 0: the cost is always formed from the residual.
+        self.cost_rtol = 0.0
         self.cache: dict[str, object] = {}
 
     def __call__(self, x, scale):
+        from scipy.linalg.blas import dgemm as _dgemm
+
         key = x.tobytes()
         if self.cache.get("key") == key:
             return self.cache
         m = x.size // 2
         lam = (x[:m] + 1j * x[m:]) * scale
-        X, s = _free_design(lam, self.omega, self.quantity)
+        X, s, parts = _free_design(lam, self.omega, self.quantity, parts=True)
         Qf = self.Qf
         if Qf.shape[1]:
             # block Gram-Schmidt against Q_f, a second time only for the columns that lost
@@ -1292,24 +1630,39 @@ class _FixedSplit:
             # Parlett, The Symmetric Eigenvalue Problem, 1980, sec. 6-9; for blocks, Giraud,
             # Langou, Rozloznik & van den Eshof, Numer. Math. 101, 2005): a column kept at
             # norm >= REORTH_DROP is orthogonal to Q_f to O(eps / REORTH_DROP)
-            X -= Qf @ (Qf.T @ X)
+            # X <- X - Q_f (Q_f^T X) in place (BLAS gemm into the Fortran-order X)
+            X = _dgemm(-1.0, Qf, Qf.T @ X, beta=1.0, c=X, overwrite_c=True)
             again = np.sqrt(np.einsum("ij,ij->j", X, X)) < REORTH_DROP  # unit columns before
             if again.any():
                 Xa = X[:, again]
                 X[:, again] = Xa - Qf @ (Qf.T @ Xa)
         Qx, Rx, _ = orthonormal_factor(X)
         b = Qx.T @ self.rf
-        # the cost from the residual formed block by block (each block in cache, never the
-        # whole (2 n_freq, n_cols) array): the same sums, no cancellation of ||r_f||^2
-        ss = 0.0
-        for i in range(0, self.rf.shape[0], COST_BLOCK_ROWS):  # blocks of lines, not lines
-            rb = Qx[i:i + COST_BLOCK_ROWS] @ b
-            np.subtract(self.rf[i:i + COST_BLOCK_ROWS], rb, out=rb)
-            rv = rb.reshape(-1)
-            ss += float(rv @ rv)
         cx = np.linalg.lstsq(Rx, b, rcond=None)[0] / s[:, None]
-        self.cache = _Evaluation(key=key, lam=lam, Cg=np.stack([cx[:m], cx[m:]]), Q=(Qx, Qf),
-                                 b=b, rf=self.rf, cost=0.5 * ss)
+        Cg = np.stack([cx[:m], cx[m:]])
+        e = _Evaluation(key=key, lam=lam, Cg=Cg, Q=(Qx, Qf), b=b, rf=self.rf, parts=parts)
+        # cost = ||r_f||^2 - ||b||^2 (Pythagoras: r_f = Q_x b + r) where its round-off,
+        # about 4 sqrt(n) eps ||r_f||^2 (probabilistic bound of the two sums of squares and
+        # of b's inner products, Higham & Mary, SIAM J. Sci. Comput. 41, 2019), is below
+        # the accuracy the caller asks for (the free poles explain little of r_f: e.g. a
+        # pole pair refined with all the others held); else from the residual itself
+        b2 = _blocked_sumsq(b)
+        err = 4.0 * np.sqrt(self.rf.shape[0]) * np.finfo(float).eps * self.rf2
+        e["pythagoras"] = bool(self.cost_rtol > 0
+                               and err <= self.cost_rtol * 0.5 * (self.rf2 - b2))
+        if e["pythagoras"]:
+            e["cost"] = 0.5 * (self.rf2 - b2)
+        else:
+            # the residual block by block (each block in cache, never the whole (2 n_freq,
+            # n_cols) array): the same sums, no cancellation of ||r_f||^2
+            ss = 0.0
+            for i in range(0, self.rf.shape[0], COST_BLOCK_ROWS):  # blocks of lines
+                rb = Qx[i:i + COST_BLOCK_ROWS] @ b
+                np.subtract(self.rf[i:i + COST_BLOCK_ROWS], rb, out=rb)
+                rv = rb.reshape(-1)
+                ss += float(rv @ rv)
+            e["cost"] = 0.5 * ss
+        self.cache = e
         return self.cache
 
     def residual_times(self, e):
@@ -1321,6 +1674,13 @@ class _FixedSplit:
         rC = self.rf @ CgT
         rC -= e["Q"][0] @ (e["b"] @ CgT)
         return rC
+
+
+def _blocked_sumsq(a: np.ndarray) -> float:
+    """``sum(a**2)`` of a 2-D array, blocks of ``COST_BLOCK_ROWS`` rows (no full-size
+    temporary; pairwise over the blocks)."""
+    return float(sum(np.einsum("ij,ij->", a[i:i + COST_BLOCK_ROWS], a[i:i + COST_BLOCK_ROWS])
+                     for i in range(0, a.shape[0], COST_BLOCK_ROWS)))
 
 
 def _levenberg_marquardt(x0, lo, hi, fixed, omega, Yw, quantity, lower, n_upper, scale,
@@ -1341,11 +1701,18 @@ def _levenberg_marquardt(x0, lo, hi, fixed, omega, Yw, quantity, lower, n_upper,
     def evaluate(x):
         return ev(x, scale)
 
-    cost0 = evaluate(x0)["cost"]
     if m == 0:
-        return x0, {"nfev": 1, "iterations": 0, "cost_start": cost0, "status": "converged"}
+        return x0, {"nfev": 1, "iterations": 0, "cost_start": evaluate(x0)["cost"],
+                    "status": "converged"}
+    # the start as the search sees it (x0 through log and exp: the same to an ulp), so that
+    # its evaluation is the one minimize() starts from (cached) rather than a second one
+    cost0 = evaluate(np.concatenate([-np.exp(np.log(-x0[:m])), x0[m:]]))["cost"]
     n_lin = 2 * M + 2 * bool(lower) + 2 * n_upper  # linear parameters per column
     n_dof = Yr.size - n_lin * Yr.shape[1] - 2 * m
+    if stat_tol > 0 and n_dof > 0:
+        # the cost to a hundredth of what a stat_tol standard-error step changes: the
+        # statistical rule and the gain ratios near it are then unaffected by round-off
+        ev.cost_rtol = 0.01 * stat_tol**2 / n_dof
 
     # the damping as log(-sigma): a pole's damping is a scale parameter (a ghost pole may
     # have to grow it tenfold; in sigma the quadratic model only holds over a fraction of
@@ -1360,7 +1727,7 @@ def _levenberg_marquardt(x0, lo, hi, fixed, omega, Yw, quantity, lower, n_upper,
         x = to_x(U[0])
         e = evaluate(x)
         A, g = normal_equations(e["lam"], e["Cg"], e["Q"], None, omega, quantity, scale,
-                                rC=ev.residual_times(e))
+                                rC=ev.residual_times(e), parts=e.get("parts"))
         t = np.concatenate([x[:m], np.ones(m)])  # d x / d u
         return (A * np.outer(t, t))[None], (g * t)[None]
 
@@ -1389,7 +1756,8 @@ def _levenberg_marquardt(x0, lo, hi, fixed, omega, Yw, quantity, lower, n_upper,
     status = {"statistical": "converged", "rtol": "converged", "xtol": "converged",
               "stopped": "pole on bound"}.get(res.status, res.status)
     return x, {"nfev": res.nfev, "iterations": res.iterations, "cost_start": cost0,
-               "status": status, "stop": res.status, "step_std": res.step_std,
+               "cost_end": float(res.cost), "status": status, "stop": res.status,
+               "step_std": res.step_std,
                "pinned": count >= (pinned if pinned is not None else count.max() + 1)}
 
 

@@ -42,8 +42,12 @@ depend on the rows ``<= q`` of ``S_c`` only, so ``S_c,j^T R_j^-1 S_c,j = W_c[:j+
 W_c[:j+1, :j+1]``: a running sum of ``sum_c`` outer products of the rows of ``W_c`` gives
 every order (the same identity as in :mod:`fbslab.modal.plscf`). One triangular solve and
 ``O(n^2 n_cols)`` work for all orders instead of ``n/2`` inverses and ``n n_cols / 2``
-products of ``n x n`` matrices. The denominator coefficients and the roots
-(``numpy.roots``, as in sdypy-EMA) follow per order. It agrees with ``engine="sdypy"`` to
+products of ``n x n`` matrices. The denominator coefficients and the roots follow per order:
+``numpy.roots`` (the companion matrix's eigenvalues, as in sdypy-EMA) up to degree
+``ABERTH_MIN_DEGREE``, above it Aberth's simultaneous iteration started from the previous
+order's roots (:func:`_poly_roots`; the roots of consecutive orders are close, a few
+iterations of ``O(n^2)`` instead of the ``O(n^3)`` eigenvalue problem), with ``numpy.roots``
+whenever it does not converge. It agrees with ``engine="sdypy"`` to
 round-off amplified by the conditioning of ``D_j`` and of the polynomial roots
 (``tests/test_picker_speed.py``); ``engine="sdypy"`` runs sdypy-EMA itself, the cross-check.
 """
@@ -63,6 +67,10 @@ __all__ = ["LSCFPoles", "check_grid", "lscf_poles", "ZOOM_GAP"]
 
 #: Gap left below a zoomed band, as a fraction of its number of lines (see the module docstring).
 ZOOM_GAP = 0.05
+#: Polynomial degree from which the LSCF roots come from Aberth's iteration (:func:`_poly_roots`).
+ABERTH_MIN_DEGREE = 24
+#: Iterations of :func:`_poly_roots` before it gives up (``numpy.roots`` then).
+ABERTH_MAXIT = 40
 
 
 class PoleArray:
@@ -187,6 +195,7 @@ def lscf_poles(
     n_roots = 0
     for k, p in enumerate(all_poles):
         p = np.asarray(p, complex) + 2j * np.pi * f0
+        p = p[np.lexsort((p.real, p.imag))]  # by frequency: the same order from any root finder
         n_roots += p.size
         keep = np.isfinite(p) & (p.imag > 0)
         poles.append(p[keep])
@@ -249,15 +258,104 @@ def _lscf_all_orders(fz: np.ndarray, df: float, H2d: np.ndarray, max_order: int,
     K = np.zeros((n + 1, n + 1))
     out = []
     q = 0
+    prev = None
     for j in range(2, n + 1, 2):  # polynomial orders (not lines)
         rows = W[q: j + 1].reshape(-1, n + 1)
         K += rows.T @ rows
         q = j + 1
         D = T[: j + 1, : j + 1] - K[: j + 1, : j + 1]
         a = np.linalg.solve(-D[:j, :j], D[:j, j])
-        sr = np.roots(np.append(a, 1.0)[::-1])
+        c = np.append(a, 1.0)
+        sr = None
+        if j >= ABERTH_MIN_DEGREE and prev is not None:
+            # the previous order's roots, and two more on the circle of their median modulus
+            r0 = float(np.median(np.abs(prev)))
+            sr = _poly_roots(c, np.concatenate([prev, r0 * np.exp([1.1j, -1.3j])]))
+        if sr is None:
+            sr = np.roots(c[::-1])
+        prev = sr
         with np.errstate(divide="ignore", invalid="ignore"):
             out.append(-np.log(sr) / dt)
         if systems is not None:
             systems.append((D, a, dt))
     return out
+
+
+@np.errstate(all="ignore")  # a diverging approximation is refused below, not warned about
+def _poly_roots(c: np.ndarray, start: np.ndarray) -> np.ndarray | None:
+    """Roots of the monic real polynomial ``sum_k c_k z^k`` by Aberth's iteration, or None.
+
+    Aberth-Ehrlich simultaneous iteration (O. Aberth, "Iteration methods for finding all
+    zeros of a polynomial simultaneously", Math. Comp. 27, 1973; D. A. Bini, "Numerical
+    computation of polynomial zeros by means of Aberth's method", Numer. Algorithms 13,
+    1996): ``z_k <- z_k - N_k / (1 - N_k sum_(j != k) 1 / (z_k - z_j))``, ``N_k = p(z_k) /
+    p'(z_k)``, cubically convergent to simple roots. ``p`` is evaluated from the powers of
+    ``z`` (or, for ``|z| > 1``, of ``1 / z`` on the reversed polynomial: no overflow), and a
+    root is frozen after the step that follows ``|p(z_k)| <= 4 n eps sum_k |c_k| |z_k|^k``:
+    ``z_k`` is then an exact root of a polynomial whose coefficients differ from ``c`` by
+    ``4 n eps`` relative (Bini's stopping rule, a backward error as small as that of the
+    evaluation itself), so it is within ``O(n eps kappa_k)`` of the true root (``kappa_k``
+    its condition number), the accuracy of ``numpy.roots`` (whose companion eigenvalues
+    are backward stable in the matrix, not in ``c``). Roots that are not all frozen after
+    ``ABERTH_MAXIT`` iterations, non-finite, or two approximations on one root (distinct
+    roots are what the iteration must return: a duplicate would mean a root missed) give
+    None, and the caller takes ``numpy.roots``.
+
+    Parameters
+    ----------
+    c : ndarray, shape (n + 1,)
+        Real coefficients, ascending, ``c[n] = 1``.
+    start : ndarray of complex, shape (n,)
+        Starting approximations (distinct).
+
+    Returns
+    -------
+    ndarray of complex, shape (n,), or None
+    """
+    n = c.size - 1
+    z = np.array(start, complex)
+    if z.size != n or n < 1:
+        return None
+    k = np.arange(n + 1)
+    cr = c[::-1]
+    # p, p' in powers of z (|z| <= 1) and q(w) = w^n p(1/w), q' in powers of w = 1/z
+    A = np.stack([c, np.append(k[1:] * c[1:], 0.0), cr, np.append(k[1:] * cr[1:], 0.0)])
+    B = np.abs(np.stack([c, cr]))
+    act = np.arange(n)
+    tol = 4 * n * np.finfo(float).eps
+    for _ in range(ABERTH_MAXIT):  # iterations (not lines)
+        za = z[act]
+        big = np.abs(za) > 1
+        w = np.where(big, 1 / za, za)
+        V = np.empty((w.size, n + 1), complex)  # powers w^0 .. w^n, one row per root
+        V[:, 0] = 1.0
+        V[:, 1:] = w[:, None]
+        np.cumprod(V, axis=1, out=V)
+        E = (V @ A.T).T
+        S = (np.abs(V) @ B.T).T  # sum_k |c_k| |w|^k (the scale of the stopping rule)
+        ratio = np.where(big, za * E[2] / (n * E[2] - w * E[3]), E[0] / E[1])
+        done = np.where(big, np.abs(E[2]) <= tol * S[1], np.abs(E[0]) <= tol * S[0])
+        # sum_j 1 / (z_k - z_j) = sum_j conj(d) / |d|^2 in real arithmetic
+        dr = za.real[:, None] - z.real[None, :]
+        di = za.imag[:, None] - z.imag[None, :]
+        den = dr * dr + di * di
+        den[np.arange(act.size), act] = np.inf
+        np.reciprocal(den, out=den)
+        sm = np.einsum("ij,ij->i", dr, den) - 1j * np.einsum("ij,ij->i", di, den)
+        z[act] = za - ratio / (1.0 - ratio * sm)
+        act = act[~done]
+        if act.size == 0:
+            break
+    else:
+        return None
+    if not np.all(np.isfinite(z)):
+        return None
+    gap = np.abs(z[:, None] - z[None, :]) + np.diag(np.full(n, np.inf))
+    if np.any(gap.min(axis=1) <= 1e3 * tol * np.abs(z)):
+        return None
+    # a real root comes out with an imaginary part of round-off: made real, as the real
+    # eigenvalues of numpy.roots are (a complex pair that close is two roots within the
+    # distinctness bound above, refused)
+    z[np.abs(z.imag) <= 0.5e3 * tol * np.abs(z)] = z.real[np.abs(z.imag) <= 0.5e3 * tol
+                                                             * np.abs(z)]
+    return z

@@ -44,7 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ValidationError
-from .lsfd import _residual, normal_equations
+from .lsfd import _design, _factor, normal_equations
 
 __all__ = ["PoleUncertainty", "pole_uncertainty", "modal_parameter_covariance", "MAX_STEP_STD"]
 
@@ -109,6 +109,18 @@ def modal_parameter_covariance(poles: np.ndarray, cov: np.ndarray) -> np.ndarray
     return T @ np.asarray(cov, float) @ T.transpose(0, 2, 1)
 
 
+def _shared_residual(lam, omega, Yw, quantity, lower, n_upper):
+    """:func:`fbslab.modal.lsfd._residual` (residual, LSFD coefficients, Q) on the design
+    kept for these poles (:func:`fbslab.modal.lsfd._design`): the fit's final LSFD factored
+    the same model, so its factor is reused, or derived from it for the poles in another
+    order (:func:`fbslab.modal.lsfd._factor`), instead of a new basis and QR."""
+    d = _design(lam, omega, quantity, lower, n_upper)
+    Q, Rm = _factor(d)
+    Yr = np.concatenate([Yw.real, Yw.imag], axis=0)
+    c = np.linalg.lstsq(Rm, Q.T @ Yr, rcond=None)[0] / d.sc[:, None]
+    return Yr - d.P @ c, c, Q
+
+
 def pole_uncertainty(
     poles: np.ndarray,
     fixed: np.ndarray,
@@ -161,7 +173,7 @@ def pole_uncertainty(
     scale = float(np.max(omega))
     Yw = H2d * weights[None, :]
     lam = np.concatenate([uniq, fixed])
-    r, c, Q = _residual(lam, omega, Yw, quantity, lower, n_upper)
+    r, c, Q = _shared_residual(lam, omega, Yw, quantity, lower, n_upper)
     p = Q.shape[1]
     dof = 2 * n_f - p - 2 * m / n_c
     if dof <= 0:  # no residual degrees of freedom: no noise estimate, nothing trusted

@@ -88,9 +88,9 @@ def orthonormal_factor(P: np.ndarray) -> tuple[np.ndarray, np.ndarray, str]:
     if s2[0] / s2[-1] - 1 > ORTH_MAX:
         return _householder(P)
     R2 = np.ascontiguousarray(L2.T)
-    # second pass by the explicit inverse (a matrix product, faster than trsm on one thread):
-    # cond(R2) <= 1 + ORTH_MAX, so R2^-1 is known to O(eps) and Q1 R2^-1 is as accurate
-    # (O(p eps)) as the triangular solve
+    # second pass by the explicit inverse (a triangular matrix product, BLAS trmm: faster
+    # than trsm, and half a gemm, on one thread): cond(R2) <= 1 + ORTH_MAX, so R2^-1 is
+    # known to O(eps) and Q1 R2^-1 is as accurate (O(p eps)) as the triangular solve
     R2inv = solve_triangular(R2, np.eye(p), lower=False)
-    Q = Q1 @ R2inv
+    Q = blas.dtrmm(1.0, R2inv, Q1, side=1, lower=0)  # Fortran order, like Q1
     return Q, R2 @ R1, "cholesky-qr2"
