@@ -36,9 +36,8 @@ def _poles(rng, n, f_lo, f_hi):
 
 @pytest.fixture(autouse=True)
 def _fresh_designs():
-    lsfd_mod._DESIGNS.clear()
-    yield
-    lsfd_mod._DESIGNS.clear()
+    with lsfd_mod.design_scope():  # designs are kept only within a scope (a fit)
+        yield
 
 
 def _lscf_systems(order=20, seed=3):
@@ -128,7 +127,7 @@ def _design_case(seed=5):
 def test_kept_design_is_bit_identical_and_keyed_by_its_model():
     omega, lam, pseudo, H = _design_case()
     a = lsfd_mod.lsfd(lam, omega, H, "accelerance", True, 2)
-    lsfd_mod._DESIGNS.clear()
+    lsfd_mod._kept().clear()
     b = lsfd_mod.lsfd(lam, omega, H, "accelerance", True, 2)
     c = lsfd_mod.lsfd(lam, omega, H, "accelerance", True, 2)  # from the kept design
     for x, y, z in zip(a, b, c):
@@ -139,7 +138,7 @@ def test_kept_design_is_bit_identical_and_keyed_by_its_model():
         lsfd_mod._design(lam, omega, "accelerance", True, 2)
     assert lsfd_mod._design(lam, omega[:-1], "accelerance", True, 2) is not \
         lsfd_mod._design(lam, omega, "accelerance", True, 2)
-    assert len(lsfd_mod._DESIGNS) <= lsfd_mod.DESIGN_CACHE_SIZE
+    assert len(lsfd_mod._kept()) <= lsfd_mod.DESIGN_CACHE_SIZE
 
 
 def test_factor_derived_from_a_superset_design():
@@ -163,7 +162,7 @@ def test_factor_derived_from_a_superset_design():
     # the significance through the derived factor and through a direct one
     s_p = lsfd_mod.significance(lam, omega, H, "accelerance", True, 2, pseudo)
     s_d = lsfd_mod.significance(lam, omega, H, "accelerance", True, 2)
-    lsfd_mod._DESIGNS.clear()
+    lsfd_mod._kept().clear()
     s_0 = lsfd_mod.significance(lam, omega, H, "accelerance", True, 2)
     assert np.all(s_d > 0) and np.all(s_p > 0)
     assert np.abs(s_d - s_0).max() <= 1e2 * EPS * cond
@@ -235,3 +234,32 @@ def test_solo_evidence_equals_the_explicit_projection():
         ref = float(np.sum((Qg.T @ y) ** 2 / sigma2[None, :]))
         cond = np.linalg.cond(g / np.linalg.norm(g, axis=0))
         assert abs(E[r] - ref) <= (1e2 * EPS * (cond + cond_r) + 1e-14 * cond**2) * ref
+
+
+def test_designs_are_kept_only_within_a_scope_and_per_thread():
+    """Outside a design_scope nothing is kept: data changed in place give fresh results (the
+    kept coordinates recognise data by identity); a scope's designs are its thread's only."""
+    import threading
+
+    omega, lam, pseudo, H = _design_case()
+    with lsfd_mod.design_scope():  # nested in the fixture's scope: the same designs
+        assert lsfd_mod._design(lam, omega, "accelerance", True, 2) is \
+            lsfd_mod._design(lam, omega, "accelerance", True, 2)
+    seen = []
+    t = threading.Thread(target=lambda: seen.append(lsfd_mod._kept()))
+    t.start()
+    t.join()
+    assert seen == [None]
+    # leave the fixture's scope for the rest of the test
+    saved, lsfd_mod._SCOPE.designs = lsfd_mod._SCOPE.designs, None
+    try:
+        assert lsfd_mod._design(lam, omega, "accelerance", True, 2) is not \
+            lsfd_mod._design(lam, omega, "accelerance", True, 2)
+        Y = H.copy()
+        s1 = lsfd_mod.significance(lam, omega, Y, "accelerance", True, 2)
+        Y[:, 0] *= 0.5  # in place: the same array object
+        s2 = lsfd_mod.significance(lam, omega, Y, "accelerance", True, 2)
+        s0 = lsfd_mod.significance(lam, omega, Y.copy(), "accelerance", True, 2)
+        assert np.array_equal(s2, s0) and not np.array_equal(s1, s2)
+    finally:
+        lsfd_mod._SCOPE.designs = saved

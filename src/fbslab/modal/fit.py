@@ -56,7 +56,7 @@ from ..frf import FRF
 from .arc import ArcPoles, arc_poles
 from .evidence import EVIDENCE_ALPHA, drop_unevident, evidence, evidence_threshold
 from .lsfd import (
-    _DESIGNS,
+    design_scope,
     drop_insignificant,
     ema_constants,
     lsfd,
@@ -404,7 +404,8 @@ def fit(
     kwargs = dict(band=band, n_modes=n_modes, lower_residual=lower_residual,
                   upper_residual=upper_residual, upper_order=upper_order, refine=refine,
                   estimator=estimator, options=options, **picker_options)
-    with warnings.catch_warnings(record=True) as w1:
+    # each fit's stages share one factorisation per pole set (fbslab.modal.lsfd.design_scope)
+    with warnings.catch_warnings(record=True) as w1, design_scope():
         warnings.simplefilter("always")
         mm = _fit_once(frf, max_order=max_order, **kwargs)
     chosen = w1
@@ -413,7 +414,7 @@ def fit(
         order2 = retry_order(first)
         if order2 > first.max_order:
             try:
-                with warnings.catch_warnings(record=True) as w2:
+                with warnings.catch_warnings(record=True) as w2, design_scope():
                     warnings.simplefilter("always")
                     mm2 = _fit_once(frf, max_order=order2, **kwargs)
             except FitError:
@@ -830,7 +831,6 @@ def _fit_once(
     # standard errors of the poles (fbslab.modal.uncertainty; on the final LSFD's factor)
     pole_cov = pole_uncertainty(poles, fixed, omega, H2d, 1.0 / rms, frf.quantity,
                                 lower_residual, n_upper).covariance if refine else None
-    _DESIGNS.clear()  # the designs kept for this fit's stages (fbslab.modal.lsfd._design)
     return ModalModel(
         poles=poles, residues=residues, lower_residual=LR.reshape(n_out, n_in),
         upper_residual=UR.reshape(n_out, n_in, n_upper), outputs=frf.outputs, inputs=frf.inputs,

@@ -37,6 +37,7 @@ estimate, unbiased to first order under additive noise.
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import warnings
 from types import SimpleNamespace
@@ -145,20 +146,45 @@ def _solve(G: np.ndarray, Y: np.ndarray, rhs: np.ndarray | None = None):
     return c, Q, s, cond
 
 
-#: Designs kept by :func:`_design` (the most recent first).
+#: Designs kept by :func:`_design` within a :func:`design_scope` (the most recent first).
 DESIGN_CACHE_SIZE = 3
-_DESIGNS: list[tuple[tuple, _Design]] = []
-_DESIGNS_LOCK = threading.Lock()  # fits in threads share the list (each entry is immutable
-# once set: its parts are stored as whole tuples, never half-written)
+_SCOPE = threading.local()  # each thread's kept designs: fits in threads never share them
+
+
+def _kept() -> list | None:
+    """The designs kept in this thread's :func:`design_scope`, or None outside one."""
+    return getattr(_SCOPE, "designs", None)
+
+
+@contextlib.contextmanager
+def design_scope():
+    """Keep the designs of :func:`_design` (basis, factor, data coordinates) within the block.
+
+    :func:`fbslab.modal.fit.fit` runs each fit in one: its stages (final LSFD, significance,
+    evidence, condition number, standard errors) then share one factorisation per pole set.
+    Outside a scope every call builds its own design, so the public functions called directly
+    keep nothing: the kept coordinates recognise their data by identity, which is safe only
+    where the data arrays are never changed in place, as within a fit. Per thread; a nested
+    scope uses the outer one's designs; they are dropped when the outermost scope ends (also
+    on an error).
+    """
+    outer = _kept()
+    if outer is None:
+        _SCOPE.designs = []
+    try:
+        yield
+    finally:
+        if outer is None:
+            _SCOPE.designs = None
 
 
 class _Design:
     """The design of one pole set (:func:`_design`), each part computed on first use.
 
     ``G`` (n_f, p) complex (:func:`basis`), ``P = [Re G; Im G]``, ``sc`` its column norms,
-    ``Q, R`` the factor ``P / sc = Q R`` (:func:`_factor`). A part computed twice by two
-    threads is the same numbers; the factor and the kept coordinates are stored as one tuple
-    each (one reference assignment), so a reader never sees a half of them.
+    ``Q, R`` the factor ``P / sc = Q R`` (:func:`_factor`). The factor and the kept
+    coordinates are stored as one tuple each (one reference assignment), so a reader never
+    sees a half of them; kept designs belong to one thread (:func:`design_scope`).
     """
 
     def __init__(self, key: tuple, poles: np.ndarray, omega: np.ndarray, quantity: str,
@@ -214,20 +240,22 @@ def _design(poles: np.ndarray, omega: np.ndarray, quantity: str, lower: bool,
     poles, residual poles and residual terms of the final model; the picker's evidence and
     significance the same candidates): the basis ``G`` (:func:`basis`), ``P = [Re G; Im G]``,
     its column norms ``sc`` and ``P / sc = Q R`` (:func:`_factor`) are kept for the last
-    ``DESIGN_CACHE_SIZE`` pole sets, keyed by the exact bytes of the poles and the lines:
-    a reuse gives bit for bit what a recomputation gives.
+    ``DESIGN_CACHE_SIZE`` pole sets within a :func:`design_scope` (a fit), keyed by the exact
+    bytes of the poles and the lines: a reuse gives bit for bit what a recomputation gives.
     """
     poles = np.ascontiguousarray(poles, complex)
     omega = np.ascontiguousarray(omega, float)
     key = (poles.tobytes(), omega.tobytes(), str(quantity), bool(lower), int(n_upper))
-    with _DESIGNS_LOCK:
-        for k, (kk, d) in enumerate(_DESIGNS):  # at most DESIGN_CACHE_SIZE entries
-            if kk == key:
-                _DESIGNS.insert(0, _DESIGNS.pop(k))
-                return d
-        d = _Design(key, poles, omega, quantity, lower, n_upper)
-        _DESIGNS.insert(0, (key, d))
-        del _DESIGNS[DESIGN_CACHE_SIZE:]
+    kept = _kept()
+    if kept is None:  # outside a design_scope: nothing kept
+        return _Design(key, poles, omega, quantity, lower, n_upper)
+    for k, (kk, d) in enumerate(kept):  # at most DESIGN_CACHE_SIZE entries
+        if kk == key:
+            kept.insert(0, kept.pop(k))
+            return d
+    d = _Design(key, poles, omega, quantity, lower, n_upper)
+    kept.insert(0, (key, d))
+    del kept[DESIGN_CACHE_SIZE:]
     return d
 
 
@@ -259,8 +287,7 @@ def _factor(d: _Design) -> tuple[np.ndarray, np.ndarray]:
     qr = d._qr
     if qr is not None:
         return qr[0], qr[1]
-    with _DESIGNS_LOCK:
-        kept = [e for _, e in _DESIGNS if e is not d and e._qr is not None]
+    kept = [e for _, e in (_kept() or []) if e is not d and e._qr is not None]
     for e in kept:  # at most DESIGN_CACHE_SIZE entries
         cols = _columns_in(d, e)
         if cols is None:
