@@ -263,3 +263,57 @@ def test_designs_are_kept_only_within_a_scope_and_per_thread():
         assert np.array_equal(s2, s0) and not np.array_equal(s1, s2)
     finally:
         lsfd_mod._SCOPE.designs = saved
+
+
+def _direct_cauchy(mu, s, Z):
+    Et = np.subtract.outer(mu, s)
+    np.reciprocal(Et, out=Et)
+    return -(Et @ Z)
+
+
+@pytest.mark.parametrize("uniform", [True, False])
+def test_cauchy_sums_equal_the_direct_sums_within_the_summation_bound(uniform):
+    """The block far-field expansion against the direct sums: within ``(L + terms) eps sum_k
+    |Z_k| / |s_k - mu|`` (a dot product of L lines and the series' terms; the truncation is
+    below eps of that by the choice of CAUCHY_TERMS), for poles from 1e-6 to 50 % damping,
+    in band and beyond it, on a uniform and an uneven grid."""
+    rng = np.random.default_rng(11)
+    n = 9000
+    f = np.linspace(1.0, 3000.0, n) if uniform else np.sort(rng.uniform(1.0, 3000.0, n))
+    s = 2j * np.pi * f
+    Z = rng.standard_normal((n, 5)) + 1j * rng.standard_normal((n, 5))
+    fp = rng.uniform(0.0, 3600.0, 400)
+    z = 10 ** rng.uniform(-6, np.log10(0.5), 400)
+    mu = 2 * np.pi * fp * (-z + 1j * np.sqrt(1 - z * z))
+    mu = np.concatenate([mu, np.conj(mu)])
+    bound = np.abs(1.0 / np.subtract.outer(mu, s)) @ np.abs(Z)
+    L = max(16, int(np.sqrt(lsfd_mod.CAUCHY_TERMS * n / 4.0)))
+    for block in (None, 64, 1000):
+        C = lsfd_mod.cauchy_sums(mu, s, Z, block)
+        tol = ((block or L) + lsfd_mod.CAUCHY_TERMS) * EPS
+        assert np.max(np.abs(C - _direct_cauchy(mu, s, Z)) / bound) <= tol
+    # too few terms would not do (the test can fail): a 10-term series
+    assert lsfd_mod.CAUCHY_RATIO ** 10 > 1e3 * L * EPS
+    # few lines: the direct sums themselves
+    assert np.array_equal(lsfd_mod.cauchy_sums(mu, s[:50], Z[:50]),
+                          _direct_cauchy(mu, s[:50], Z[:50]))
+
+
+def test_lsfd_normal_with_cauchy_sums_is_as_accurate_as_with_the_direct_products(monkeypatch):
+    """The picker's per-order LSFD through the fast sums against the QR LSFD: no further from
+    it than the same normal equations with the direct products (the normal equations' own
+    error, here 5e-10, dominates: it is not ``eps cond^2`` of the scaled design, the complex
+    Gram matrix being formed before the scaling), plus ``eps cond^2``."""
+    omega, lam, pseudo, H = _design_case()
+    sets = [lam[:4], lam, np.concatenate([lam, pseudo[:1]])]
+    fast = lsfd_mod.lsfd_normal(sets, omega, H, "accelerance", True, 2)
+    monkeypatch.setattr(lsfd_mod, "cauchy_sums", lambda mu, s, Z, block=None, blocks=None:
+                        _direct_cauchy(mu, s, Z))
+    direct = lsfd_mod.lsfd_normal(sets, omega, H, "accelerance", True, 2)
+    for lam_k, f, d in zip(sets, fast, direct):
+        q = lsfd_mod.lsfd(lam_k, omega, H, "accelerance", True, 2)
+        tol = 1e2 * EPS * q[3] ** 2
+        for x, y, z in zip(f[:3], d[:3], q[:3]):
+            scale = np.abs(z).max()
+            assert np.abs(x - z).max() <= 2 * np.abs(y - z).max() + tol * scale
+        assert abs(f[3] - q[3]) <= 2 * abs(d[3] - q[3]) + tol * q[3]

@@ -440,6 +440,117 @@ def ema_constants(
 NORMAL_COND_MAX = 1e5
 
 
+#: Convergence ratio of the far-field series of :func:`cauchy_sums` (a block is "far" from a
+#: pole when the block's half-width is at most this fraction of their distance), and the
+#: number of terms that makes its truncation ``RATIO^n / (1 - RATIO)`` fall below eps.
+CAUCHY_RATIO = 1.0 / 3.0
+CAUCHY_TERMS = int(np.ceil(np.log(np.finfo(float).eps * (1 - CAUCHY_RATIO))
+                           / np.log(CAUCHY_RATIO)))
+
+
+class CauchyBlocks:
+    """The lines cut into blocks, with each block's far-field moments of the data ``Z``.
+
+    Made once for given lines and data (:func:`cauchy_sums` for any number of point sets):
+    blocks of ``L`` consecutive lines, each with its centre ``c``, half-width ``h = max |s_k
+    - c|`` and moments ``M_n = sum_(k in b) Z_k t_k^n``, ``t = (s - c) / h`` (``|t| <= 1``),
+    ``n < CAUCHY_TERMS``.
+
+    Parameters
+    ----------
+    s : ndarray of complex, shape (n,)
+        Lines (``i omega``), in increasing order of ``Im``.
+    Z : ndarray of complex, shape (n, q)
+    block : int, optional
+        Lines per block; default ``sqrt(CAUCHY_TERMS n / 4)`` (balances the direct sums of
+        about four near blocks against the moments of the others).
+    """
+
+    def __init__(self, s: np.ndarray, Z: np.ndarray, block: int | None = None) -> None:
+        n = s.size
+        L = int(block) if block else max(16, int(np.sqrt(CAUCHY_TERMS * n / 4.0)))
+        self.s, self.Z, self.L = s, Z, L
+        self.nb = -(-n // L)
+        self.direct = n <= 4 * L  # too few lines to gain: direct sums
+        if self.direct:
+            return
+        nt = CAUCHY_TERMS
+        pad = self.nb * L - n
+        # the last block padded with copies of its last line and zero data (no contribution)
+        sp = np.concatenate([s, np.full(pad, s[-1])]).reshape(self.nb, L)
+        Zp = np.concatenate([Z, np.zeros((pad, Z.shape[1]), Z.dtype)]).reshape(self.nb, L, -1)
+        first, last = sp[:, 0], s[np.minimum(np.arange(1, self.nb + 1) * L, n) - 1]
+        self.c = 0.5 * (first + last)
+        self.h = np.max(np.abs(sp - self.c[:, None]), axis=1)
+        self.h[self.h == 0] = 1.0
+        T = np.empty((self.nb, nt, L), complex)  # T[b, n, k] = t_k^n, by running products
+        T[:, 0] = 1.0
+        T[:, 1:] = ((sp - self.c[:, None]) / self.h[:, None])[:, None, :]
+        np.cumprod(T, axis=1, out=T)
+        self.M = np.matmul(T, Zp).reshape(self.nb * nt, -1)  # (blocks x terms, q)
+        self.n = n
+
+
+def cauchy_sums(mu: np.ndarray, s: np.ndarray, Z: np.ndarray, block: int | None = None,
+                blocks: CauchyBlocks | None = None) -> np.ndarray:
+    """``C[i] = sum_k Z[k] / (s_k - mu_i)`` for many points ``mu`` (the data products of LSFD).
+
+    Direct, this is ``len(mu) x len(s)`` reciprocals and a product with ``Z``. Here the lines
+    are cut into blocks of consecutive lines (:class:`CauchyBlocks`); a block (centre ``c``,
+    half-width ``h``) far from ``mu`` (``|u| <= CAUCHY_RATIO``, ``u = h / (mu - c)``) enters
+    through its moments, ``1/(s - mu) = -1/(mu - c) sum_n t^n u^n``; the few blocks near
+    ``mu`` are summed directly. This is the far-field expansion of the fast multipole method
+    in one dimension (Greengard & Rokhlin, J. Comput. Phys. 73, 1987; Dutt, Gu & Rokhlin, SIAM
+    J. Numer. Anal. 33, 1996, for Cauchy sums on a line). With ``CAUCHY_TERMS`` terms the
+    truncation of a far block is below ``eps`` times that block's ``sum |Z_k| / |s_k -
+    mu|`` (the series is dominated by ``RATIO^n``), the order of the rounding error of the
+    direct sum itself. Any grid (not only uniform); no loop over lines or points. Each
+    point's result depends on that point and the blocks only (the same whichever other
+    points are asked with it, up to the order of BLAS's sums).
+
+    Parameters
+    ----------
+    mu : ndarray of complex, shape (m,)
+        Points off the lines (poles and their conjugates).
+    s : ndarray of complex, shape (n,)
+        Lines (``i omega``), in increasing order of ``Im``.
+    Z : ndarray of complex, shape (n, q)
+    block : int, optional
+        Lines per block (:class:`CauchyBlocks`).
+    blocks : CauchyBlocks, optional
+        Made once for ``s, Z`` and shared by several calls (``s``, ``Z``, ``block`` are then
+        not used).
+
+    Returns
+    -------
+    ndarray of complex, shape (m, q)
+    """
+    mu = np.asarray(mu, complex)
+    B = blocks if blocks is not None else CauchyBlocks(s, Z, block)
+    s, Z, L = B.s, B.Z, B.L
+    if B.direct or mu.size == 0:
+        Et = np.subtract.outer(mu, s)
+        np.reciprocal(Et, out=Et)
+        return -(Et @ Z)
+    nt = CAUCHY_TERMS
+    d = mu[:, None] - B.c[None, :]  # (m, blocks)
+    far = np.abs(d) * CAUCHY_RATIO >= B.h[None, :]
+    # far blocks: -sum_b 1/(mu - c_b) sum_n u^n M_bn, u = h_b / (mu - c_b); near ones weigh 0
+    U = np.empty((mu.size, B.nb, nt), complex)
+    U[:, :, 0] = np.where(far, 1.0 / d, 0.0)
+    U[:, :, 1:] = np.where(far, B.h[None, :] / d, 0.0)[:, :, None]
+    np.cumprod(U, axis=2, out=U)
+    out = -(U.reshape(mu.size, -1) @ B.M)
+    # near blocks (a few per point): summed directly over their lines, block by block
+    near = ~far
+    for b in np.flatnonzero(near.any(axis=0)):  # blocks (~sqrt(n) of them), not lines
+        k = np.flatnonzero(near[:, b])
+        Et = np.subtract.outer(mu[k], s[b * L:(b + 1) * L])
+        np.reciprocal(Et, out=Et)
+        out[k] -= Et @ Z[b * L:(b + 1) * L]
+    return out
+
+
 def _pole_gram(mu: np.ndarray, s: np.ndarray, p: int, sig: np.ndarray,
                psum: np.ndarray) -> np.ndarray:
     """``sum_k conj(s_k^p / (s_k - mu_i)) s_k^p / (s_k - mu_j)`` in closed form, ``s = i omega``.
@@ -528,13 +639,14 @@ def lsfd_normal(
     MY = np.conj(Mo).T @ H2d
     psum = np.array([np.sum(s ** j) for j in range(2 * p)])  # powers, not lines
     out = []
-    for lam in sets:  # pole sets (model orders), not lines
-        lam = np.asarray(lam, complex)
+    # the data products sum_k Z_k / (s_k - mu) of each pole set (cauchy_sums)
+    sets = [np.asarray(lam, complex) for lam in sets]
+    mus = [np.concatenate([lam, np.conj(lam)]) for lam in sets]
+    blocks = CauchyBlocks(s, Z)  # the data's block moments, shared by every pole set
+    for k_set, lam in enumerate(sets):  # pole sets (model orders), not lines
         m = lam.size
-        mu = np.concatenate([lam, np.conj(lam)])
-        Et = np.subtract.outer(mu, s)
-        np.reciprocal(Et, out=Et)  # (2m, n_f): -1/(s - mu), pole-major (faster product)
-        EZ = -(Et @ Z)
+        mu = mus[k_set]
+        EZ = cauchy_sums(mu, s, Z, blocks=blocks)
         sig = EZ[:, -1]
         EZ = np.conj(EZ[:, :-1])  # rows: sum_k conj(q/(s - mu)) [Mo, Y]
         nF = 2 * m + nm
