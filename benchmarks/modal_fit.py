@@ -18,7 +18,8 @@ pure noise; found/spurious modes, worst errors on the modes with peak SNR >= 10,
 ratio ||measured - truth|| / ||regenerated - truth||; for the 10 % damping rows, the Cramér-Rao
 bound (:mod:`fbslab.modal.crb`) of every mode missed or outside the target.
 
-Run: ``python benchmarks/modal_fit.py [--accept] [--coverage] [--householder]`` (sets
+Run: ``python benchmarks/modal_fit.py [--repeat N] [--accept] [--coverage] [--householder]``
+(``--repeat N``: N alternating fbslab / sdypy-EMA timings per file; sets
 OMP_NUM_THREADS=1 first; ``--coverage``: the standard errors of the fitted poles over 100
 noise seeds). ``--householder`` factors the shared LSFD / variable-projection basis by Householder QR
 (the code before h9, ``numpy.linalg.qr``) instead of CholeskyQR2
@@ -81,7 +82,7 @@ def score(f, z, fn, zt, tol=0.01):
             float(np.max(np.abs(z[k[ok]] / zt[ok] - 1))) if ok.any() else np.nan)
 
 
-def speed() -> None:
+def speed(repeat: int = 1) -> None:
     cases = []
     m1 = network(20, 0.01, 3)
     f1 = m1.modes().natural_frequencies_hz
@@ -109,20 +110,21 @@ def speed() -> None:
         md = m.modes()
         sel = md.natural_frequencies_hz < freq[-1]
         fn, zt = md.natural_frequencies_hz[sel], md.damping_ratios[sel]
-        t, c = time.perf_counter(), time.process_time()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            mm = fit(frf)
-        t_f, c_f = time.perf_counter() - t, time.process_time() - c
-        order = int(mm.info.max_order)
-        a = score(mm.frequencies_hz, mm.damping_ratios, fn, zt)
-        t, c = time.perf_counter(), time.process_time()
-        bf, bz = sdypy_fit(frf, order, fn)
-        t_s, c_s = time.perf_counter() - t, time.process_time() - c
-        b = score(bf, bz, fn, zt)
-        print(f"{name:<22}{order:>6}{t_f:>6.1f}/{c_f:<5.1f}{a[0]:>8}{a[1]:>5}{a[2]:>9.1e}"
-              f"{a[3]:>9.1e} | {t_s:>5.1f}/{c_s:<5.1f}{b[0]:>8}{b[2]:>9.1e}{b[3]:>9.1e}",
-              flush=True)
+        for _ in range(repeat):  # alternating timings (not lines)
+            t, c = time.perf_counter(), time.process_time()
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                mm = fit(frf)
+            t_f, c_f = time.perf_counter() - t, time.process_time() - c
+            order = int(mm.info.max_order)
+            a = score(mm.frequencies_hz, mm.damping_ratios, fn, zt)
+            t, c = time.perf_counter(), time.process_time()
+            bf, bz = sdypy_fit(frf, order, fn)
+            t_s, c_s = time.perf_counter() - t, time.process_time() - c
+            b = score(bf, bz, fn, zt)
+            print(f"{name:<22}{order:>6}{t_f:>6.1f}/{c_f:<5.1f}{a[0]:>8}{a[1]:>5}{a[2]:>9.1e}"
+                  f"{a[3]:>9.1e} | {t_s:>5.1f}/{c_s:<5.1f}{b[0]:>8}{b[2]:>9.1e}{b[3]:>9.1e}",
+                  flush=True)
         ref = (mm.info.refinement or {})
         fs = mm.natural_frequencies_std_hz / mm.natural_frequencies_hz  # NaN: not trusted
         zs = mm.damping_ratios_std / mm.damping_ratios
@@ -293,4 +295,7 @@ if __name__ == "__main__":
     elif "--coverage" in sys.argv:  # coverage of the fitted poles' standard errors
         coverage()
     else:
-        speed()
+        # --repeat N: N alternating fbslab / sdypy-EMA timings per file (the machine's speed
+        # drifts; a ratio is read from pairs run one after the other)
+        k = sys.argv.index("--repeat") if "--repeat" in sys.argv else -1
+        speed(int(sys.argv[k + 1]) if k >= 0 else 1)
