@@ -86,9 +86,14 @@ def test_lsfd_normal_several_sets_and_the_qr_fallback():
     bad = np.array([a[0], a[0] * (1 + 1e-9)])
     out = lsfd_normal([a, b, bad], omega, H, "accelerance", True, 1)
     for lam, res in zip([a, b], out[:2]):
+        # the sets' Cauchy sums are evaluated together (fbslab.modal.lsfd.CAUCHY_CHUNK points
+        # per call): each point's sums to the order of BLAS's sums, O(eps) relative, which
+        # the normal equations amplify by their condition number cond^2
         single = lsfd_normal(lam, omega, H, "accelerance", True, 1)
+        tol = 1e2 * EPS * single[3] ** 2
+        ref = max(np.abs(y).max(initial=0.0) for y in single[:3])
         for x, y in zip(res[:3], single[:3]):
-            np.testing.assert_array_equal(x, y)
+            assert np.abs(x - y).max(initial=0.0) <= tol * ref
     assert out[2][3] >= NORMAL_COND_MAX
     for x, y in zip(out[2], lsfd(bad, omega, H, "accelerance", True, 1)):
         np.testing.assert_array_equal(x, y)

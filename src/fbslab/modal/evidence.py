@@ -35,7 +35,16 @@ import numpy as np
 import scipy.linalg as sla
 from scipy.stats import chi2
 
-from .lsfd import _coordinates, _design
+from .lsfd import (
+    _coordinates,
+    _derivable,
+    _design,
+    _factor_r,
+    _Q_times,
+    _residual_factor,
+    _scaled_fortran,
+    _stacked_qr,
+)
 from .varpro import orthonormal_factor
 
 __all__ = ["evidence", "evidence_threshold", "noise_variance", "EVIDENCE_ALPHA"]
@@ -51,9 +60,18 @@ def evidence_threshold(n_lines: int, n_cols: int, alpha: float = EVIDENCE_ALPHA)
 
 def noise_variance(e: np.ndarray, n_params: int) -> np.ndarray:
     """Robust noise variance per column from a complex residual ``e`` (n_f, n_c)."""
-    n_f = e.shape[0]
+    return _noise_variance(np.real(e), np.imag(e), n_params)
+
+
+def _noise_variance(re: np.ndarray, im: np.ndarray, n_params: int) -> np.ndarray:
+    """:func:`noise_variance` of the residual ``re + i im`` (its real and imaginary parts,
+    e.g. the two halves of a stacked real residual: no complex copy): ``|e|^2`` as ``re^2 +
+    im^2`` (not through the modulus, a hypot per entry)."""
+    n_f = re.shape[0]
     shrink = max(1.0 - n_params / (2.0 * n_f), 0.05)
-    return np.median(np.abs(e) ** 2, axis=0) / np.log(2.0) / shrink
+    e2 = np.square(re)
+    e2 += np.square(im)
+    return np.median(e2, axis=0) / np.log(2.0) / shrink
 
 
 #: Largest condition number of the column-scaled design for which :func:`evidence` factors
@@ -112,11 +130,14 @@ def evidence(
     # the basis of this pole set, shared with the LSFD and significance of the same model
     # (fbslab.modal.lsfd._design); its orthonormal factor when one of them computed it
     d = _design(np.concatenate([poles, fixed]), omega, quantity, lower, n_upper)
+    if d._qr is None and _derivable(d):
+        _factor_r(d)  # from a kept superset's factor (the picker's significance design)
     n = Hw.shape[0]
-    P = d.P
+    n_par = 2 * M + (2 if lower else 0) + 2 * n_upper  # real basis columns
     rhs = np.concatenate([Hw.real, Hw.imag], axis=0)
     R = None
-    if d.Q is None:
+    if d._qr is None:
+        P = d.P
         N = P.T @ P
         sc = np.sqrt(np.diag(N))
         sc[sc == 0] = 1.0
@@ -134,13 +155,13 @@ def evidence(
         z += dz
         e -= P @ (sla.solve_triangular(R, dz, lower=False) / sc[:, None])
     else:
-        if d.Q is None:  # CholeskyQR2 (Householder fallback), kept with the design
-            Q, R, _ = orthonormal_factor(P / d.sc)
+        if d._qr is None:  # CholeskyQR2 (Householder fallback), kept with the design
+            Q, R, _ = orthonormal_factor(_scaled_fortran(d.P, d.sc))
             d._qr = (Q, R, None)
-        Q, R = d.Q, d.R
+        R = d.R
         z = _coordinates(d, Hw, rhs)  # Q^T rhs, shared with the significance of the model
-        e = rhs - Q @ z
-    sigma2 = noise_variance(e[:n] + 1j * e[n:], P.shape[1])
+        e = rhs - _Q_times(d, z)  # (a derived factor applied without forming it)
+    sigma2 = _noise_variance(e[:n], e[n:], n_par)
     sigma2 = np.where(sigma2 > 0, sigma2, np.finfo(float).tiny)
     E = np.zeros(m)
     # R^-T by triangular inversion: on an ill-conditioned design (nearly collinear poles) the
@@ -148,9 +169,10 @@ def evidence(
     d = np.abs(np.diag(R))
     Rr = R + np.diag(np.where(d < 1e-14 * d.max(), 1e-14 * d.max(), 0.0))
     W = sla.solve_triangular(Rr, np.eye(R.shape[0]), lower=False).T
-    for r in range(m):  # one 2-column projection per mode (not per line)
-        U = np.linalg.qr(W[:, [r, M + r]])[0]
-        E[r] = float(np.sum((U.T @ z) ** 2 / sigma2[None, :]))
+    # one 2-column projection per mode, the QRs stacked (the same factorisations)
+    Us = _stacked_qr(W, [[r, M + r] for r in range(m)])
+    for r in range(m):  # modes (not lines)
+        E[r] = float(np.sum((Us[r].T @ z) ** 2 / sigma2[None, :]))
     return E, sigma2
 
 
@@ -179,12 +201,29 @@ def solo_evidence(
     # the design of the poles with the residual terms, shared with evidence() when it tested
     # the same poles (fbslab.modal.lsfd._design; the same numbers, column by column)
     d = _design(poles, omega, quantity, lower, n_upper)
-    Pm = d.P[:, :2 * m] / d.sc[:2 * m]
     rhs = np.concatenate([Hw.real, Hw.imag], axis=0)
-    if d.P.shape[1] > 2 * m:
-        Qr = np.linalg.qr(d.P[:, 2 * m:] / d.sc[2 * m:])[0]
-        Pm = Pm - Qr @ (Qr.T @ Pm)
-        rhs = rhs - Qr @ (Qr.T @ rhs)
+    n_res = (2 if lower else 0) + 2 * n_upper
+    if d._qr is None and _derivable(d):
+        _factor_r(d)  # from a kept superset (the evidence's design of the same poles)
+    if d._qr is not None:
+        # the design factored, P / sc = Q R (columns: the poles', then the residual terms):
+        # g_r = Q R_r, the residual terms' span is Q V with V = orth(R_res), so the projected
+        # pair is Q (I - V V^T) R_r and g_r'^T y' = ((I - V V^T) R_r)^T z, z = Q^T y (kept
+        # with the design for these data, e.g. by evidence()): p x p work, no pass over the
+        # lines (the same numbers as the projection below to O(eps) of the pole's columns)
+        R = d.R
+        Pm = R[:, :2 * m]
+        if n_res:
+            V = np.linalg.qr(R[:, 2 * m:])[0]
+            Pm = Pm - V @ (V.T @ Pm)
+        zc = _coordinates(d, Hw, rhs)
+    else:
+        Pm = d.P[:, :2 * m] / d.sc[:2 * m]
+        if n_res:
+            Qr = _residual_factor(d)  # orthonormal factor of the residual-term columns, kept
+            Pm -= Qr @ (Qr.T @ Pm)  # (Pm is a new array: in place)
+            rhs -= Qr @ (Qr.T @ rhs)
+        zc = rhs
     # G2[r] = g_r^T g_r and b[r] = g_r^T y with g_r = [Pm[:, r], Pm[:, m + r]] (2n x 2):
     # column dot products and one matrix product (no einsum over the lines)
     a2 = np.einsum("ki,ki->i", Pm, Pm)
@@ -192,7 +231,7 @@ def solo_evidence(
     G2 = np.empty((m, 2, 2))
     G2[:, 0, 0], G2[:, 1, 1] = a2[:m], a2[m:]
     G2[:, 0, 1] = G2[:, 1, 0] = ab
-    Pb = Pm.T @ rhs  # (2m, n_c)
+    Pb = Pm.T @ zc  # (2m, n_c)
     b = np.stack([Pb[:m], Pb[m:]], axis=1)  # (m, 2, n_c)
     G2 = G2 + 1e-14 * np.trace(G2, axis1=1, axis2=2)[:, None, None] * np.eye(2)
     x = np.linalg.solve(G2, b)

@@ -286,7 +286,10 @@ def peak_count(H3: np.ndarray, prominence_db: float = 3.0) -> int:
     -------
     int
     """
-    s1 = np.linalg.svd(H3, compute_uv=False)[:, 0]  # batched over the lines
+    if min(H3.shape[1:]) == 1:  # one input (output): the singular value is the vector's norm
+        s1 = np.linalg.norm(H3.reshape(H3.shape[0], -1), axis=1)
+    else:
+        s1 = np.linalg.svd(H3, compute_uv=False)[:, 0]  # batched over the lines
     s1 = 20 * np.log10(np.maximum(s1, 1e-300 + 1e-12 * s1.max()))
     return int(prominent_peaks(s1, prominence_db).size)
 
@@ -1112,10 +1115,10 @@ def lsfd_condition(poles, fixed, omega, quantity, lower, n_upper) -> float:
     SVD of the residual columns with a rank cut decides, as before
     (:func:`_lsfd_condition_svd`).
     """
-    from .lsfd import _design, _factor
+    from .lsfd import _design, _factor_r
 
     m, M = poles.size, poles.size + fixed.size
-    _, R = _factor(_design(np.concatenate([poles, fixed]), omega, quantity, lower, n_upper))
+    R = _factor_r(_design(np.concatenate([poles, fixed]), omega, quantity, lower, n_upper))
     mod = np.concatenate([np.arange(m), M + np.arange(m)])
     res = np.setdiff1d(np.arange(R.shape[1]), mod)
     R2 = np.linalg.qr(R[:, np.concatenate([res, mod])], mode="r")

@@ -43,6 +43,7 @@ import warnings
 from types import SimpleNamespace
 
 import numpy as np
+from scipy.linalg.lapack import dpotrs
 
 from .._lm import minimize
 from ..frf import QUANTITIES
@@ -147,7 +148,7 @@ def _solve(G: np.ndarray, Y: np.ndarray, rhs: np.ndarray | None = None):
 
 
 #: Designs kept by :func:`_design` within a :func:`design_scope` (the most recent first).
-DESIGN_CACHE_SIZE = 3
+DESIGN_CACHE_SIZE = 5
 _SCOPE = threading.local()  # each thread's kept designs: fits in threads never share them
 
 
@@ -171,11 +172,13 @@ def design_scope():
     outer = _kept()
     if outer is None:
         _SCOPE.designs = []
+        _SCOPE.residual_q = {}
     try:
         yield
     finally:
         if outer is None:
             _SCOPE.designs = None
+            _SCOPE.residual_q = None
 
 
 class _Design:
@@ -194,13 +197,21 @@ class _Design:
         self._G: np.ndarray | None = None
         self._P: np.ndarray | None = None
         self._sc: np.ndarray | None = None
-        # (Q, R, parent): parent (e, Q') when Q = e.Q Q' (:func:`_factor`), else None
+        # (Q, R, parent): parent (e, Q') when Q = e.Q Q' (:func:`_factor`), else None; Q is
+        # None until first read for a derived factor (:func:`_Q_times` applies e.Q Q' without
+        # forming it)
         self._qr: tuple | None = None
         self._zc: tuple | None = None  # (Y, z): z = Q^T [Re Y; Im Y] for the data Y
 
     @property
     def Q(self) -> np.ndarray | None:
-        return None if self._qr is None else self._qr[0]
+        qr = self._qr
+        if qr is None:
+            return None
+        if qr[0] is None:  # a derived factor, formed on first read: Q = e.Q Q'
+            e, Qp = qr[2]
+            self._qr = (e.Q @ Qp, qr[1], qr[2])
+        return self._qr[0]
 
     @property
     def R(self) -> np.ndarray | None:
@@ -213,13 +224,23 @@ class _Design:
     @property
     def G(self) -> np.ndarray:
         if self._G is None:
-            self._G = basis(self.poles, self.omega, self.quantity, self.lower, self.n_upper)
+            if self._P is not None:  # the same numbers: P = [Re G; Im G]
+                n = self.omega.size
+                G = np.empty((n, self._P.shape[1]), complex)
+                G.real, G.imag = self._P[:n], self._P[n:]
+                self._G = G
+            else:
+                self._G = basis(self.poles, self.omega, self.quantity, self.lower,
+                                self.n_upper)
         return self._G
 
     @property
     def P(self) -> np.ndarray:
         if self._P is None:
-            self._P = np.concatenate([self.G.real, self.G.imag], axis=0)
+            if self._G is not None:
+                self._P = np.concatenate([self._G.real, self._G.imag], axis=0)
+            else:
+                self._P = _assembled_P(self)
         return self._P
 
     @property
@@ -259,6 +280,72 @@ def _design(poles: np.ndarray, omega: np.ndarray, quantity: str, lower: bool,
     return d
 
 
+def _copy_columns(out: np.ndarray, dst: np.ndarray, src_array: np.ndarray,
+                  src: np.ndarray) -> None:
+    """``out[:, dst] = src_array[:, src]`` by slices over the runs of consecutive columns
+    (a fancy-indexed copy gathers row by row: several times slower on tall arrays)."""
+    if dst.size == 0:
+        return
+    brk = np.flatnonzero((np.diff(dst) != 1) | (np.diff(src) != 1)) + 1
+    for a, b in zip(np.concatenate([[0], brk]), np.concatenate([brk, [dst.size]])):  # runs
+        out[:, dst[a]:dst[b - 1] + 1] = src_array[:, src[a]:src[b - 1] + 1]
+
+
+def _assembled_P(d: _Design) -> np.ndarray:
+    """``P = [Re G; Im G]`` of a :func:`_design`, its columns copied from the kept designs.
+
+    A basis column depends on its own pole (or residual term) and the lines only (elementwise
+    arithmetic, :func:`basis`): the columns of a pole that a kept design of the same lines and
+    quantity holds are copied from it, bit for bit, and only the others computed (one
+    :func:`basis` of the missing poles; the residual terms from a kept design with the same
+    ones, else computed). One fit evaluates many pole sets that share most of their poles (the
+    picker's evidence and significance of the same candidates, with and without the
+    pseudo-poles; the final model's modes with or without its residual poles).
+    """
+    n, m = d.omega.size, d.poles.size
+    n_res = (2 if d.lower else 0) + 2 * d.n_upper
+    P = np.empty((2 * n, 2 * m + n_res))
+    todo = np.ones(m, bool)
+    res_done = n_res == 0
+    # the kept designs, and the superset a derived factor came from (:func:`_factor`), which
+    # may have left the kept ones
+    sources = [e for _, e in _kept() or []]
+    par = d.parent
+    while par is not None:  # a chain of derived factors (a few links)
+        sources.append(par[0])
+        par = par[0].parent
+    for e in sources:
+        if e is d or e._P is None or e.key[1:3] != d.key[1:3]:
+            continue
+        if not res_done and e.key[3:] == d.key[3:]:
+            P[:, 2 * m:] = e._P[:, 2 * e.poles.size:]
+            res_done = True
+        if not todo.any():
+            continue
+        pos = {complex(x): k for k, x in enumerate(e.poles)}
+        dst = np.flatnonzero(todo)
+        src = np.array([pos.get(complex(x), -1) for x in d.poles[dst]], int)
+        hit = src >= 0
+        if hit.any():
+            dst, src = dst[hit], src[hit]
+            Me = e.poles.size
+            _copy_columns(P, np.concatenate([dst, m + dst]), e._P,
+                          np.concatenate([src, Me + src]))
+            todo[dst] = False
+    miss = np.flatnonzero(todo)
+    if miss.size:
+        Gm = basis(d.poles[miss], d.omega, d.quantity, False, 0)
+        cols = np.concatenate([miss, m + miss])
+        k = np.arange(cols.size)
+        _copy_columns(P[:n], cols, Gm.real, k)
+        _copy_columns(P[n:], cols, Gm.imag, k)
+    if not res_done:
+        Gr = basis(np.zeros(0, complex), d.omega, d.quantity, d.lower, d.n_upper)
+        P[:n, 2 * m:] = Gr.real
+        P[n:, 2 * m:] = Gr.imag
+    return P
+
+
 def _columns_in(d: _Design, e: _Design) -> np.ndarray | None:
     """Indices of the basis columns of ``d`` among those of ``e`` when every pole of ``d`` is
     a pole of ``e`` (same lines and residual terms), else None."""
@@ -275,8 +362,24 @@ def _columns_in(d: _Design, e: _Design) -> np.ndarray | None:
     return cols if cols.size == 2 * Md + n_res else None
 
 
+def _derivable(d: _Design) -> bool:
+    """Does a kept design with a factor hold all the poles of ``d`` (same lines and residual
+    terms)? :func:`_factor` then derives ``d``'s factor from it."""
+    return any(e is not d and e._qr is not None and _columns_in(d, e) is not None
+               for _, e in _kept() or [])
+
+
 def _factor(d: _Design) -> tuple[np.ndarray, np.ndarray]:
-    """``Q, R`` of ``P / sc`` of a :func:`_design`, computed once.
+    """``Q, R`` of ``P / sc`` of a :func:`_design`, computed once (:func:`_factor_r`; ``Q``
+    formed).
+    """
+    R = _factor_r(d)
+    return d.Q, R
+
+
+def _factor_r(d: _Design) -> np.ndarray:
+    """``R`` of ``P / sc = Q R`` of a :func:`_design`, the factor computed once (``Q`` is
+    applied by :func:`_Q_times` / :func:`_QT_times`, or read as ``d.Q``).
 
     When a kept design ``e`` holds all of ``d``'s poles and has its factor, ``d``'s comes from
     it: with ``d``'s columns first, ``(P_e / sc_e) Pi = Q_e (R_e Pi) = (Q_e Q') R'`` (a QR of
@@ -286,22 +389,67 @@ def _factor(d: _Design) -> tuple[np.ndarray, np.ndarray]:
     """
     qr = d._qr
     if qr is not None:
-        return qr[0], qr[1]
+        return qr[1]
     kept = [e for _, e in (_kept() or []) if e is not d and e._qr is not None]
     for e in kept:  # at most DESIGN_CACHE_SIZE entries
         cols = _columns_in(d, e)
         if cols is None:
             continue
-        Qe, Re_, _ = e._qr
+        Re_ = e._qr[1]
         rest = np.setdiff1d(np.arange(Re_.shape[1]), cols)
         Qs, Rs = np.linalg.qr(Re_[:, np.concatenate([cols, rest])])
         k = cols.size
         d._sc = e.sc[cols]
-        d._qr = (Qe @ Qs[:, :k], Rs[:k, :k], (e, Qs[:, :k]))
-        return d._qr[0], d._qr[1]
-    Q, R, _ = orthonormal_factor(d.P / d.sc)  # CholeskyQR2, or Householder
+        d._qr = (None, Rs[:k, :k], (e, Qs[:, :k]))  # Q = e.Q Q', formed when read
+        return d._qr[1]
+    Q, R, _ = orthonormal_factor(_scaled_fortran(d.P, d.sc))  # CholeskyQR2, or Householder
     d._qr = (Q, R, None)
-    return Q, R
+    return R
+
+
+def _Q_times(d: _Design, X: np.ndarray, rows=None) -> np.ndarray:
+    """``Q X`` (``Q[rows] X``) of a factored :func:`_design`; for a derived factor not yet
+    formed (``Q = e.Q Q'``, :func:`_factor`), ``e.Q (Q' X)``: a p x p product instead of the
+    lines x p one that forms ``Q`` (the same to O(eps), the order of the products)."""
+    Q, _, par = d._qr
+    if Q is None:
+        return _Q_times(par[0], par[1] @ X, rows)
+    return (Q if rows is None else Q[rows]) @ X
+
+
+def _QT_times(d: _Design, Y: np.ndarray) -> np.ndarray:
+    """``Q^T Y`` of a factored :func:`_design` (``Q'^T (e.Q^T Y)`` for a derived factor not
+    yet formed, :func:`_Q_times`)."""
+    Q, _, par = d._qr
+    if Q is None:
+        return par[1].T @ _QT_times(par[0], Y)
+    return Q.T @ Y
+
+
+def _scaled_fortran(P: np.ndarray, sc: np.ndarray) -> np.ndarray:
+    """``P / sc`` written in Fortran order: the layout the BLAS triangular solve of
+    :func:`fbslab.modal.varpro.orthonormal_factor` takes (a C-ordered matrix is copied to it
+    first), the same numbers and the same factor, one pass over the matrix fewer."""
+    out = np.empty(P.shape, order="F")
+    np.divide(P, sc, out=out)
+    return out
+
+
+def _residual_factor(d: _Design) -> np.ndarray:
+    """Householder ``Q`` (``numpy.linalg.qr``) of the column-scaled residual-term columns of
+    a :func:`_design` (those after its pole columns). They depend on the lines and the
+    residual terms only (the same numbers in every design, :func:`_assembled_P`): within a
+    :func:`design_scope` the factor is kept per lines and terms, computed once."""
+    m = d.poles.size
+    kept = getattr(_SCOPE, "residual_q", None) if _kept() is not None else None
+    key = d.key[1:]
+    if kept is not None and key in kept:
+        return kept[key]
+    Qr = np.linalg.qr(d.P[:, 2 * m:] / d.sc[2 * m:])[0]
+    if kept is not None:
+        kept.clear()  # one set of lines and terms at a time (a fit has one or two)
+        kept[key] = Qr
+    return Qr
 
 
 def _coordinates(d: _Design, Y: np.ndarray, rhs: np.ndarray) -> np.ndarray:
@@ -319,7 +467,7 @@ def _coordinates(d: _Design, Y: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     if pz is not None and pz[0] is Y:
         z = par[1].T @ pz[1]
     else:
-        z = d.Q.T @ rhs
+        z = _QT_times(d, rhs)
     d._zc = (Y, z)
     return z
 
@@ -375,9 +523,9 @@ def lsfd(
     """
     # _solve's arithmetic on the shared design of this pole set (:func:`_design`)
     d = _design(poles, omega, quantity, lower, n_upper)
-    Q, Rm = _factor(d)
+    Rm = _factor_r(d)
     rhs = np.concatenate([H2d.real, H2d.imag], axis=0)
-    c = np.linalg.lstsq(Rm, Q.T @ rhs, rcond=None)[0] / d.sc[:, None]
+    c = np.linalg.lstsq(Rm, _QT_times(d, rhs), rcond=None)[0] / d.sc[:, None]
     sv = np.linalg.svd(Rm, compute_uv=False)  # cond(P / s) = cond(Rm): Q is orthonormal
     cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
     R, LR, UR = _unpack(c, poles.size, lower, n_upper)
@@ -446,6 +594,12 @@ NORMAL_COND_MAX = 1e5
 CAUCHY_RATIO = 1.0 / 3.0
 CAUCHY_TERMS = int(np.ceil(np.log(np.finfo(float).eps * (1 - CAUCHY_RATIO))
                            / np.log(CAUCHY_RATIO)))
+
+
+#: Points per call of :func:`cauchy_sums` in :func:`lsfd_normal` (the far-field series of a
+#: call holds points x blocks x CAUCHY_TERMS complex numbers: 256 points of a 15000-line band,
+#: 43 blocks, about 6 MB).
+CAUCHY_CHUNK = 256
 
 
 class CauchyBlocks:
@@ -643,10 +797,19 @@ def lsfd_normal(
     sets = [np.asarray(lam, complex) for lam in sets]
     mus = [np.concatenate([lam, np.conj(lam)]) for lam in sets]
     blocks = CauchyBlocks(s, Z)  # the data's block moments, shared by every pole set
+    # the points of all the sets in a few calls (each point's sums depend on that point and
+    # the blocks only, :func:`cauchy_sums`): the near blocks are visited once per call, not
+    # once per set; CAUCHY_CHUNK points per call bound the (points, blocks, terms) series
+    mu_all = np.concatenate(mus) if mus else np.zeros(0, complex)
+    EZ_all = np.concatenate([cauchy_sums(mu_all[i:i + CAUCHY_CHUNK], s, Z, blocks=blocks)
+                             for i in range(0, mu_all.size, CAUCHY_CHUNK)]) \
+        if mu_all.size else np.zeros((0, Z.shape[1]), complex)
+    ends = np.cumsum([mu.size for mu in mus])
+    prep = []  # per set: m, the scaled normal matrix and right-hand side, the scales, finite
     for k_set, lam in enumerate(sets):  # pole sets (model orders), not lines
         m = lam.size
         mu = mus[k_set]
-        EZ = cauchy_sums(mu, s, Z, blocks=blocks)
+        EZ = EZ_all[ends[k_set] - mu.size:ends[k_set]]
         sig = EZ[:, -1]
         EZ = np.conj(EZ[:, :-1])  # rows: sum_k conj(q/(s - mu)) [Mo, Y]
         nF = 2 * m + nm
@@ -671,24 +834,44 @@ def lsfd_normal(
         sc = np.sqrt(np.maximum(np.diag(N), 0.0))
         sc[sc == 0] = 1.0
         Ns = N / sc[:, None] / sc[None, :]
-        cond, L = float("inf"), None
-        if np.all(np.isfinite(Ns)) and np.all(np.isfinite(b)):
-            ev = np.linalg.eigvalsh(Ns)
-            if ev[0] > 0:
-                cond = float(np.sqrt(ev[-1] / ev[0]))
-            if cond < NORMAL_COND_MAX:
-                try:
-                    L = np.linalg.cholesky(Ns)
-                except np.linalg.LinAlgError:
-                    L = None
+        finite = bool(np.all(np.isfinite(Ns)) and np.all(np.isfinite(b)))
+        prep.append((m, Ns, b, sc, finite))
+    # the eigenvalues (condition numbers) and Cholesky factors of the scaled normal matrices,
+    # stacked per matrix size (numpy's stacked linalg calls the same LAPACK routine for each
+    # matrix: the same numbers, without a call per set)
+    conds, Ls = [float("inf")] * len(sets), [None] * len(sets)
+    by_size: dict[int, list[int]] = {}
+    for k_set, (_, Ns, _, _, finite) in enumerate(prep):
+        if finite:
+            by_size.setdefault(Ns.shape[0], []).append(k_set)
+    for ks in by_size.values():  # matrix sizes (a few), not sets
+        ev = np.linalg.eigvalsh(np.stack([prep[k][1] for k in ks]))
+        for k, e in zip(ks, ev):
+            if e[0] > 0:
+                conds[k] = float(np.sqrt(e[-1] / e[0]))
+        ok = [k for k in ks if conds[k] < NORMAL_COND_MAX]
+        if not ok:
+            continue
+        try:
+            for k, L in zip(ok, np.linalg.cholesky(np.stack([prep[k][1] for k in ok]))):
+                Ls[k] = L
+        except np.linalg.LinAlgError:  # one of them not positive definite: one by one
+            for k in ok:
+                with contextlib.suppress(np.linalg.LinAlgError):
+                    Ls[k] = np.linalg.cholesky(prep[k][1])
+    for k_set, lam in enumerate(sets):  # pole sets (model orders), not lines
+        m, _, b, sc, _ = prep[k_set]
+        L = Ls[k_set]
         if L is None:  # ill-conditioned (or a pole on the axis): the QR LSFD
             out.append(lsfd(lam, omega, H2d, quantity, lower, n_upper))
             continue
-        from scipy.linalg import cho_solve
-
-        c = cho_solve((L, True), b / sc[:, None]) / sc[:, None]
+        # scipy.linalg.cho_solve's LAPACK call (potrs; finite: checked above)
+        c, info = dpotrs(L, b / sc[:, None], lower=1)
+        if info != 0:  # pragma: no cover - potrs fails only on an invalid argument
+            raise np.linalg.LinAlgError(f"lsfd_normal: potrs info {info}")
+        c = c / sc[:, None]
         R, LR, UR = _unpack(c, m, lower, n_upper)
-        out.append((R, LR, UR, cond))
+        out.append((R, LR, UR, conds[k_set]))
     return out if isinstance(poles, list) else out[0]
 
 
@@ -789,9 +972,8 @@ def pseudo_pole_test(
     """
     n_c = Hw.shape[1]
     allp = np.concatenate([poles] + [v for v in sides.values()])
-    G = basis(allp, omega, quantity, lower, n_upper)
     n_eq = 2 * Hw.size
-    dof = max(n_eq - G.shape[1] * n_c, 1)
+    dof = max(n_eq - (2 * allp.size + (2 if lower else 0) + 2 * n_upper) * n_c, 1)
     # one factorisation of the whole design: the RSS without the columns g is RSS + ||U_g^T
     # z||^2 (the downdate of :func:`_downdated_significance`: e_(-g) = e + Q U_g U_g^T z, e
     # orthogonal to Q), unless the design is ill-conditioned (then refits)
@@ -800,10 +982,9 @@ def pseudo_pole_test(
     for name, ps in sides.items():
         offsets[name] = np.arange(k0, k0 + ps.size)
         k0 += ps.size
-    P = np.concatenate([G.real, G.imag], axis=0)
-    sc = np.linalg.norm(P, axis=0)
-    sc[sc == 0] = 1.0
-    Q, R, _ = orthonormal_factor(P / sc)
+    # (the design kept for this pole set, :func:`_design`: the significance at the refined
+    # poles, the same model, then derives its factor from this one, :func:`_factor`)
+    Q, R = _factor(_design(allp, omega, quantity, lower, n_upper))
     sv = np.linalg.svd(R, compute_uv=False)
     rhs = np.concatenate([Hw.real, Hw.imag], axis=0)
     z = Q.T @ rhs
@@ -930,8 +1111,14 @@ def _downdated_significance(G: np.ndarray | None, Hw: np.ndarray, groups: list[l
         sc = np.linalg.norm(P, axis=0)
         sc[sc == 0] = 1.0
         Q, R, _ = orthonormal_factor(P / sc)  # CholeskyQR2 (Householder fallback)
+
+        def qx(X, rows=None):  # Q X, Q[rows] X
+            return (Q if rows is None else Q[rows]) @ X
     else:
-        Q, R = _factor(design)
+        R = _factor_r(design)
+
+        def qx(X, rows=None):  # (a derived factor applied without forming it)
+            return _Q_times(design, X, rows)
     sv = np.linalg.svd(R, compute_uv=False)
     if not sv[-1] > sv[0] / SIGNIFICANCE_DOWNDATE_COND:
         return None
@@ -942,16 +1129,17 @@ def _downdated_significance(G: np.ndarray | None, Hw: np.ndarray, groups: list[l
     # a (lines x p x n_cols) product saved where the windows leave lines out)
     u = np.flatnonzero(np.any(windows, axis=0)) if windows else np.zeros(0, int)
     if u.size > n // 2:
-        e = Q @ z
+        e = qx(z)
         np.subtract(rhs, e, out=e)  # e = rhs - Q z, in place
     else:
         e = np.zeros_like(rhs)
         for rows in (u, n + u):
-            e[rows] = rhs[rows] - Q[rows] @ z
+            e[rows] = rhs[rows] - qx(z, rows)
     h2 = np.einsum("ij,ij->i", rhs, rhs)
     h2 = h2[:n] + h2[n:]  # data energy per line
     out = np.zeros(len(groups))
-    for r, (g, win) in enumerate(zip(groups, windows)):
+    Us = _stacked_qr(W, groups)
+    for r, win in enumerate(windows):  # modes (groups), not lines
         k = np.flatnonzero(win)
         energy = float(np.sum(h2[k]))
         if energy == 0:
@@ -959,16 +1147,31 @@ def _downdated_significance(G: np.ndarray | None, Hw: np.ndarray, groups: list[l
         # the lines of the window: two slices (a window is an interval of lines) or indices
         top = slice(k[0], k[-1] + 1) if k[-1] - k[0] + 1 == k.size else k
         bot = slice(n + k[0], n + k[-1] + 1) if k[-1] - k[0] + 1 == k.size else n + k
-        U = np.linalg.qr(W[:, g])[0]
+        U = Us[r]
         # ||e_w + A t||^2 - ||e_w||^2 = 2 <A^T e_w, t> + <(A^T A) t, t>, A = Q_w U (lines x
         # 2|g|), t = U^T z: no (lines x n_cols) temporary, and no difference of large sums
         t = U.T @ z
         gain = 0.0
         for rows in (top, bot):
-            A = Q[rows] @ U
+            A = qx(U, rows)
             gain += float(2.0 * np.einsum("kc,kc->", A.T @ e[rows], t)
                           + np.einsum("kc,kc->", (A.T @ A) @ t, t))
         out[r] = np.sqrt(max(gain, 0.0) / energy)
+    return out
+
+
+def _stacked_qr(W: np.ndarray, groups: list[list[int]]) -> list[np.ndarray]:
+    """``numpy.linalg.qr(W[:, g])[0]`` for each column group ``g``: one stacked (batched) QR
+    per group size, the same LAPACK factorisation of each matrix (the same numbers) without a
+    call per group."""
+    out: list = [None] * len(groups)
+    sizes = np.array([len(g) for g in groups], int)
+    for k in np.unique(sizes):  # group sizes (one or two), not groups
+        idx = np.flatnonzero(sizes == k)
+        cols = np.array([groups[i] for i in idx], int)  # (groups, k)
+        U = np.linalg.qr(np.moveaxis(W[:, cols], 1, 0))[0]  # (groups, p, k)
+        for j, i in enumerate(idx):
+            out[i] = U[j]
     return out
 
 
@@ -1522,6 +1725,34 @@ def _residual(lam: np.ndarray, omega, Yw, quantity, lower, n_upper, Yr=None):
     return Yr - P @ c, c, Q
 
 
+def _derivative_columns(lam: np.ndarray, omega: np.ndarray, quantity: str,
+                        parts: tuple | None = None) -> np.ndarray:
+    """Derivatives of the pole columns of the basis, real stacked, shape (2 n_freq, 2 m):
+    ``[q (a^2 + b^2), i q (a^2 - b^2)]`` (see :func:`normal_equations`); ``parts``:
+    :func:`_pole_parts` at ``lam`` if the caller has them."""
+    m = lam.size
+    n = omega.size
+    # derivatives of the basis columns (g1 = q (a + b), g2 = i q (a - b)): with u = q (a^2 +
+    # b^2), v = i q (a^2 - b^2), d g1 / d sigma = u, d g2 / d sigma = v, d g1 / d omega_d = v,
+    # d g2 / d omega_d = -u (Cauchy-Riemann): two distinct columns per pole, D2 = [u, v],
+    # real stacked (Re(i z) = -Im z, Im(i z) = Re z), shape (2 n_f, 2 [j] m)
+    if parts is None:
+        parts = _pole_parts(lam, omega)
+    ur, ui, vr, vi = parts  # a + b = ur + i ui, a - b = vr + i vi, shape (m, n_f)
+    Ar = 0.5 * ((ur * ur + vr * vr) - (ui * ui + vi * vi))  # a^2 + b^2
+    Ai = ur * ui + vr * vi
+    Br = ur * vr - ui * vi  # a^2 - b^2
+    Bi = ur * vi + ui * vr
+    if QUANTITIES[quantity]:
+        q = _q(omega, quantity)[None, :]
+        qr, qi = q.real, q.imag
+        Ar, Ai = Ar * qr - Ai * qi, Ar * qi + Ai * qr
+        Br, Bi = Br * qr - Bi * qi, Br * qi + Bi * qr
+    D2 = np.empty((2 * n, 2 * m))
+    D2[:n, :m], D2[n:, :m], D2[:n, m:], D2[n:, m:] = Ar.T, Ai.T, -Bi.T, Br.T
+    return D2
+
+
 def normal_equations(
     lam: np.ndarray,
     Cg: np.ndarray,
@@ -1533,6 +1764,10 @@ def normal_equations(
     col_var: np.ndarray | None = None,
     rC: np.ndarray | None = None,
     parts: tuple | None = None,
+    *,
+    D2: np.ndarray | None = None,
+    QtD: tuple | None = None,
+    DtR: np.ndarray | None = None,
 ):
     """Gauss-Newton normal equations of the variable-projection problem (Kaufman's Jacobian).
 
@@ -1572,6 +1807,13 @@ def normal_equations(
         :func:`_pole_parts` at ``lam`` (``a + b``, ``a - b``), if the caller has them: the
         derivatives follow without a division (``a^2 + b^2 = ((a + b)^2 + (a - b)^2) / 2``,
         ``a^2 - b^2 = (a + b)(a - b)``).
+    D2 : ndarray, shape (2 n_freq, 2 m), optional
+        The derivative columns (:func:`_derivative_columns`), if the caller has them.
+    QtD : tuple, optional
+        Per block of ``Q``, ``Q_b^T D2`` if the caller has it (None: computed here).
+    DtR : ndarray, shape (2 m, n_cols), optional
+        ``D2^T r``, if the caller has it (:class:`_FixedSplit` for few free poles): used
+        instead of ``rC`` (``J^T r`` is the contraction of it with the coefficients).
 
     Returns
     -------
@@ -1581,28 +1823,12 @@ def normal_equations(
         Only when ``col_var`` is given.
     """
     m = lam.size
-    n = omega.size
-    # derivatives of the basis columns (g1 = q (a + b), g2 = i q (a - b)): with u = q (a^2 +
-    # b^2), v = i q (a^2 - b^2), d g1 / d sigma = u, d g2 / d sigma = v, d g1 / d omega_d = v,
-    # d g2 / d omega_d = -u (Cauchy-Riemann): two distinct columns per pole, D2 = [u, v],
-    # real stacked (Re(i z) = -Im z, Im(i z) = Re z), shape (2 n_f, 2 [j] m)
-    if parts is None:
-        parts = _pole_parts(lam, omega)
-    ur, ui, vr, vi = parts  # a + b = ur + i ui, a - b = vr + i vi, shape (m, n_f)
-    Ar = 0.5 * ((ur * ur + vr * vr) - (ui * ui + vi * vi))  # a^2 + b^2
-    Ai = ur * ui + vr * vi
-    Br = ur * vr - ui * vi  # a^2 - b^2
-    Bi = ur * vi + ui * vr
-    if QUANTITIES[quantity]:
-        q = _q(omega, quantity)[None, :]
-        qr, qi = q.real, q.imag
-        Ar, Ai = Ar * qr - Ai * qi, Ar * qi + Ai * qr
-        Br, Bi = Br * qr - Bi * qi, Br * qi + Bi * qr
-    D2 = np.empty((2 * n, 2 * m))
-    D2[:n, :m], D2[n:, :m], D2[:n, m:], D2[n:, m:] = Ar.T, Ai.T, -Bi.T, Br.T
+    if D2 is None:
+        D2 = _derivative_columns(lam, omega, quantity, parts)
     # E^T E = D^T D - (Q^T D)^T (Q^T D) (Q orthonormal); explicit if it cancels badly
     blocks = tuple(Q) if isinstance(Q, (tuple, list)) else (Q,)
-    Bs = [Qb.T @ D2 for Qb in blocks]
+    QtD = (None,) * len(blocks) if QtD is None else tuple(QtD)
+    Bs = [Qb.T @ D2 if B is None else B for Qb, B in zip(blocks, QtD)]
     DtD = D2.T @ D2
     G2 = DtD - sum(B.T @ B for B in Bs)
     if np.any(np.diag(G2) < 1e-6 * np.diag(DtD)):
@@ -1617,10 +1843,13 @@ def normal_equations(
     JtJ = scale**2 * np.einsum("tguhkv,gkhv->tkuv", G6, C2).reshape(2 * m, 2 * m)
     # J^T r = -scale sum_{g,c} D_(t,k,g)^T r_c c_gkc: contract r with the coefficients
     # first (2 m columns instead of n_c x 4 m products)
-    if rC is None:
-        rC = r @ Cg.reshape(2 * m, -1).T
-    W = rC.reshape(-1, 2, m)  # (2 n_f, g, k)
-    Z = np.einsum("njk,ngk->jgk", D2.reshape(-1, 2, m), W)
+    if DtR is not None:  # Z[j,g,k] = sum_c (D2^T r)[(j,k),c] c_gkc
+        Z = np.einsum("jkc,gkc->jgk", DtR.reshape(2, m, -1), Cg)
+    else:
+        if rC is None:
+            rC = r @ Cg.reshape(2 * m, -1).T
+        W = rC.reshape(-1, 2, m)  # (2 n_f, g, k)
+        Z = np.einsum("njk,ngk->jgk", D2.reshape(-1, 2, m), W)
     Jtr = -scale * np.einsum("tg,tgk->tk", smap, Z[jmap, np.arange(2)[None, :]]).reshape(2 * m)
     if col_var is None:
         return JtJ, Jtr
@@ -1695,6 +1924,10 @@ def _free_design(lam: np.ndarray, omega: np.ndarray, quantity: str, parts: bool 
     return XT.T, s
 
 
+#: At most this many free poles: :class:`_FixedSplit` forms the derivative columns with the
+#: evaluation (one pass over ``Q_f`` and one over ``r_f`` for both).
+FEW_POLES = 8
+
 #: Rows per block of the residual in :class:`_FixedSplit` (1024 x 180 doubles: 1.5 MB).
 COST_BLOCK_ROWS = 1024
 
@@ -1763,7 +1996,23 @@ class _FixedSplit:
         lam = (x[:m] + 1j * x[m:]) * scale
         X, s, parts = _free_design(lam, self.omega, self.quantity, parts=True)
         Qf = self.Qf
-        if Qf.shape[1]:
+        # few free poles (a pair tested with every other pole held): the
+        # passes over Q_f and r_f, not the arithmetic, are the cost; the derivative columns
+        # D2 of the normal equations then ride along: Q_f^T [X, D2] in one pass over Q_f,
+        # [Q_x, D2]^T r_f in one pass over r_f, and D2^T r = D2^T r_f - (Q_x^T D2)^T b
+        # replaces r Cg^T (residual_times, one more pass over r_f)
+        few = 0 < m <= FEW_POLES
+        D2 = _derivative_columns(lam, self.omega, self.quantity, parts) if few else None
+        Td = None
+        if Qf.shape[1] and few:
+            T = Qf.T @ np.concatenate([X, D2], axis=1)
+            Td = T[:, 2 * m:]
+            X = _dgemm(-1.0, Qf, T[:, :2 * m], beta=1.0, c=X, overwrite_c=True)
+            again = np.sqrt(np.einsum("ij,ij->j", X, X)) < REORTH_DROP
+            if again.any():
+                Xa = X[:, again]
+                X[:, again] = Xa - Qf @ (Qf.T @ Xa)
+        elif Qf.shape[1]:
             # block Gram-Schmidt against Q_f, a second time only for the columns that lost
             # more than REORTH_DROP of their norm (Kahan's "twice is enough" criterion:
             # Parlett, The Symmetric Eigenvalue Problem, 1980, sec. 6-9; for blocks, Giraud,
@@ -1776,10 +2025,21 @@ class _FixedSplit:
                 Xa = X[:, again]
                 X[:, again] = Xa - Qf @ (Qf.T @ Xa)
         Qx, Rx, _ = orthonormal_factor(X)
-        b = Qx.T @ self.rf
+        if few:
+            BD = np.concatenate([Qx, D2], axis=1).T @ self.rf
+            b = BD[:2 * m]
+        else:
+            b = Qx.T @ self.rf
         cx = np.linalg.lstsq(Rx, b, rcond=None)[0] / s[:, None]
         Cg = np.stack([cx[:m], cx[m:]])
         e = _Evaluation(key=key, lam=lam, Cg=Cg, Q=(Qx, Qf), b=b, rf=self.rf, parts=parts)
+        if few:
+            Bx = Qx.T @ D2
+            e["D2"] = D2
+            e["QtD"] = (Bx, Td if Qf.shape[1] else Qf.T @ D2)
+            # D2^T r (r = r_f - Q_x b): its round-off O(sqrt(n) eps ||D2|| ||r_f||), that of
+            # residual_times' r_f Cg^T - Q_x (b Cg^T)
+            e["DtR"] = BD[2 * m:] - Bx.T @ b
         # cost = ||r_f||^2 - ||b||^2 (Pythagoras: r_f = Q_x b + r) where its round-off,
         # about 4 sqrt(n) eps ||r_f||^2 (probabilistic bound of the two sums of squares and
         # of b's inner products, Higham & Mary, SIAM J. Sci. Comput. 41, 2019), is below
@@ -1793,14 +2053,22 @@ class _FixedSplit:
             e["cost"] = 0.5 * (self.rf2 - b2)
         else:
             # the residual block by block (each block in cache, never the whole (2 n_freq,
-            # n_cols) array): the same sums, no cancellation of ||r_f||^2
+            # n_cols) array): the same sums, no cancellation of ||r_f||^2; in the same pass
+            # (the block still in cache) r Cg^T, what the normal equations need of r
+            # (:meth:`residual_times`): one pass over r_f instead of two
             ss = 0.0
+            CgT = Cg.reshape(2 * m, -1).T  # (n_cols, 2 m)
+            rC = None if few else np.empty((self.rf.shape[0], 2 * m))
             for i in range(0, self.rf.shape[0], COST_BLOCK_ROWS):  # blocks of lines
                 rb = Qx[i:i + COST_BLOCK_ROWS] @ b
                 np.subtract(self.rf[i:i + COST_BLOCK_ROWS], rb, out=rb)
                 rv = rb.reshape(-1)
                 ss += float(rv @ rv)
+                if rC is not None:
+                    np.matmul(rb, CgT, out=rC[i:i + COST_BLOCK_ROWS])
             e["cost"] = 0.5 * ss
+            if rC is not None:
+                e["rC"] = rC
         self.cache = e
         return self.cache
 
@@ -1808,7 +2076,10 @@ class _FixedSplit:
         """``r Cg^T`` of the evaluation ``e`` (:func:`normal_equations`' ``rC``) without the
         residual: ``r_f Cg^T - Q_x (b Cg^T)``, ``b = Q_x^T r_f`` (the difference is the
         residual's, of noise size: its error is ``O(eps ||r_f|| ||Cg||)``, about ``1e-9`` of
-        the gradient's noise level on the benchmark file)."""
+        the gradient's noise level on the benchmark file). Where the cost was summed from the
+        residual, ``r Cg^T`` was formed in that pass (``rC``: from the residual itself)."""
+        if "rC" in e:
+            return e["rC"]
         CgT = e["Cg"].reshape(-1, e["b"].shape[1]).T  # (n_cols, 2 m)
         rC = self.rf @ CgT
         rC -= e["Q"][0] @ (e["b"] @ CgT)
@@ -1865,8 +2136,12 @@ def _levenberg_marquardt(x0, lo, hi, fixed, omega, Yw, quantity, lower, n_upper,
     def normal(U, active):
         x = to_x(U[0])
         e = evaluate(x)
-        A, g = normal_equations(e["lam"], e["Cg"], e["Q"], None, omega, quantity, scale,
-                                rC=ev.residual_times(e), parts=e.get("parts"))
+        if "DtR" in e:  # few free poles: D2^T r from the evaluation's pass over r_f
+            A, g = normal_equations(e["lam"], e["Cg"], e["Q"], None, omega, quantity, scale,
+                                    D2=e["D2"], QtD=e["QtD"], DtR=e["DtR"])
+        else:
+            A, g = normal_equations(e["lam"], e["Cg"], e["Q"], None, omega, quantity, scale,
+                                    rC=ev.residual_times(e), parts=e.get("parts"))
         t = np.concatenate([x[:m], np.ones(m)])  # d x / d u
         return (A * np.outer(t, t))[None], (g * t)[None]
 

@@ -44,7 +44,15 @@ from scipy.cluster.hierarchy import fcluster, linkage
 
 from ..errors import FitError, ValidationError
 from .evidence import EVIDENCE_ALPHA, drop_unevident
-from .lsfd import PSEUDO_SIGNIFICANCE, drop_insignificant, lsfd_normal
+from .lsfd import (
+    PSEUDO_SIGNIFICANCE,
+    _design,
+    _factor_r,
+    _kept,
+    drop_insignificant,
+    lsfd_normal,
+    prune_pseudo_poles,
+)
 from .poles import LSCFPoles, PoleArray
 
 __all__ = ["PickerOptions", "Cluster", "StabilisationResult", "pick_poles", "STATUS"]
@@ -280,10 +288,17 @@ MAC_SCALE = 0.2
 
 def _mac_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """MAC of every row of a (k, n) with every row of b (l, n): shape (k, l)."""
-    num = np.abs(np.conj(a) @ b.T) ** 2
-    den = np.sum(np.abs(a) ** 2, axis=1)[:, None] * np.sum(np.abs(b) ** 2, axis=1)[None, :]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(den > 0, num / den, 0.0)
+    # |a_i^H b_j|^2 / (|a_i|^2 |b_j|^2) as |u_i^H v_j|^2 of the unit rows u, v (no k x l
+    # denominator), the modulus squared as Re^2 + Im^2 (no hypot per entry): the same to a
+    # few ulps (12 n eps at most); a zero row has MAC 0 with everything
+    def unit(x: np.ndarray) -> np.ndarray:
+        nx = np.sqrt(np.sum(np.abs(x) ** 2, axis=1))
+        return x / np.where(nx > 0, nx, 1.0)[:, None]
+
+    c = np.conj(unit(a)) @ unit(b).T
+    num = np.square(c.real)
+    num += np.square(c.imag)
+    return num
 
 
 def _split_by_rank(lf: np.ndarray, order: np.ndarray, mult: int) -> np.ndarray:
@@ -335,13 +350,30 @@ def _cluster(f: np.ndarray, z: np.ndarray, order: np.ndarray, vec: np.ndarray | 
     if k == 1:
         return np.zeros(1, int)
     lf, lz = np.log(f), np.log(z)
-    D = np.hypot((lf[:, None] - lf[None, :]) / opt.cluster_freq,
-                 (lz[:, None] - lz[None, :]) / opt.cluster_damping)
+    # (written in place, k^2 entries)
+    # D = hypot((lf_i - lf_j) / cluster_freq, (lz_i - lz_j) / cluster_damping), as the square
+    # root of the sum of squares (no overflow at these magnitudes; within an ulp or two of
+    # hypot, a libm call per entry and most of the time here)
+    D = np.subtract.outer(lf, lf)
+    D /= opt.cluster_freq
+    np.square(D, out=D)
+    T = np.subtract.outer(lz, lz)
+    T /= opt.cluster_damping
+    np.square(T, out=T)
+    D += T
+    np.sqrt(D, out=D)
     if vec is not None:
+        # D += max(1 - MAC, 0) / MAC_SCALE
         # (a MAC of two identical vectors may round above 1: never a negative distance)
-        D = D + np.maximum(1 - _mac_matrix(vec, vec), 0.0) / MAC_SCALE
+        M = _mac_matrix(vec, vec)
+        np.subtract(1, M, out=M)
+        np.maximum(M, 0.0, out=M)
+        M /= MAC_SCALE
+        D += M
     np.fill_diagonal(D, 0.0)
-    D = 0.5 * (D + D.T)
+    # D = 0.5 (D + D^T)
+    np.add(D, D.T, out=T)
+    np.multiply(0.5, T, out=D)
     labels = fcluster(linkage(squareform(D, checks=False), method="average"), t=1.0,
                       criterion="distance") - 1
     out = np.full(k, -1)
@@ -382,6 +414,9 @@ def coincident(c: dict[str, Any], d: dict[str, Any], orders_c: np.ndarray,
     damped pair, 1.1 for the 0.37 % pair at 5 % noise (its lower root wanders: merged).
     """
     zmax = max(c["damping_ratio"], d["damping_ratio"])
+    if (abs(c["frequency_hz"] / d["frequency_hz"] - 1) >= COINCIDENT * zmax
+            and abs(c["pole"] - d["pole"]) >= COINCIDENT * zmax * abs(c["pole"])):
+        return ""  # too far apart for either test below (the orders need not be compared)
     shared = np.intersect1d(orders_c, orders_d)
     if shared.size == 0:
         # frequencies only: the damping of the lower orders' estimate of a mode is biased
@@ -578,6 +613,16 @@ def pick_poles(
         # at the LSCF poles, half the threshold (the refined poles are tested again in full)
         lam = np.array([c["pole"] for c in accepted])
         nu = n_upper if n_upper_significance is None else n_upper_significance
+        if opt.min_significance is not None and lam.size > 1 and _kept() is not None:
+            # the design the significance test below starts with (these candidates and the
+            # pseudo-poles clear of them, fbslab.modal.lsfd.drop_insignificant), factored
+            # first: the evidence's design (the same candidates without the pseudo-poles) and
+            # that of any subset are then derived from it (fbslab.modal.lsfd._factor), not
+            # computed (a basis and a Gram factorisation of the lines x basis matrix); only
+            # within a design scope (a fit), where designs are kept
+            ps = np.zeros(0, complex) if pseudo is None else prune_pseudo_poles(pseudo, lam)
+            _factor_r(_design(np.concatenate([lam, ps]), 2 * np.pi * search_freq, quantity,
+                              lower, nu))
         kept, ev, thr = drop_unevident(lam, 2 * np.pi * search_freq, search_H, quantity, lower,
                                        nu, alpha=opt.evidence_alpha,
                                        factor=PICKER_EVIDENCE_FACTOR)

@@ -269,7 +269,7 @@ def _lscf_all_orders(fz: np.ndarray, df: float, H2d: np.ndarray, max_order: int,
         sr = None
         if j >= ABERTH_MIN_DEGREE and prev is not None:
             # the previous order's roots, and two more on the circle of their median modulus
-            r0 = float(np.median(np.abs(prev)))
+            r0 = _median(np.abs(prev))
             sr = _poly_roots(c, np.concatenate([prev, r0 * np.exp([1.1j, -1.3j])]))
         if sr is None:
             sr = np.roots(c[::-1])
@@ -279,6 +279,14 @@ def _lscf_all_orders(fz: np.ndarray, df: float, H2d: np.ndarray, max_order: int,
         if systems is not None:
             systems.append((D, a, dt))
     return out
+
+
+def _median(x: np.ndarray) -> float:
+    """``float(numpy.median(x))`` of a 1-d array without NaN, by one sort (the same number:
+    the middle value, or the mean ``(a + b) / 2`` of the two middle ones)."""
+    s = np.sort(x)
+    k = s.size // 2
+    return float(s[k]) if s.size % 2 else float((s[k - 1] + s[k]) / 2)
 
 
 @np.errstate(all="ignore")  # a diverging approximation is refused below, not warned about
@@ -321,20 +329,27 @@ def _poly_roots(c: np.ndarray, start: np.ndarray) -> np.ndarray | None:
     # p, p' in powers of z (|z| <= 1) and q(w) = w^n p(1/w), q' in powers of w = 1/z
     A = np.stack([c, np.append(k[1:] * c[1:], 0.0), cr, np.append(k[1:] * cr[1:], 0.0)])
     B = np.abs(np.stack([c, cr]))
+    AT, BT = np.ascontiguousarray(A.T), np.ascontiguousarray(B.T)
     act = np.arange(n)
     tol = 4 * n * np.finfo(float).eps
+    Vbuf = np.empty((n, n + 1), complex)
     for _ in range(ABERTH_MAXIT):  # iterations (not lines)
         za = z[act]
         big = np.abs(za) > 1
-        w = np.where(big, 1 / za, za)
-        V = np.empty((w.size, n + 1), complex)  # powers w^0 .. w^n, one row per root
+        inside = not big.any()  # (then each where below takes its second branch: skipped)
+        w = za if inside else np.where(big, 1 / za, za)
+        V = Vbuf[:w.size]  # powers w^0 .. w^n, one row per root
         V[:, 0] = 1.0
         V[:, 1:] = w[:, None]
         np.cumprod(V, axis=1, out=V)
-        E = (V @ A.T).T
-        S = (np.abs(V) @ B.T).T  # sum_k |c_k| |w|^k (the scale of the stopping rule)
-        ratio = np.where(big, za * E[2] / (n * E[2] - w * E[3]), E[0] / E[1])
-        done = np.where(big, np.abs(E[2]) <= tol * S[1], np.abs(E[0]) <= tol * S[0])
+        E = (V @ AT).T
+        S = (np.abs(V) @ BT).T  # sum_k |c_k| |w|^k (the scale of the stopping rule)
+        if inside:
+            ratio = E[0] / E[1]
+            done = np.abs(E[0]) <= tol * S[0]
+        else:
+            ratio = np.where(big, za * E[2] / (n * E[2] - w * E[3]), E[0] / E[1])
+            done = np.where(big, np.abs(E[2]) <= tol * S[1], np.abs(E[0]) <= tol * S[0])
         # sum_j 1 / (z_k - z_j) = sum_j conj(d) / |d|^2 in real arithmetic
         dr = za.real[:, None] - z.real[None, :]
         di = za.imag[:, None] - z.imag[None, :]

@@ -117,7 +117,14 @@ def _shared_residual(lam, omega, Yw, quantity, lower, n_upper):
     d = _design(lam, omega, quantity, lower, n_upper)
     Q, Rm = _factor(d)
     Yr = np.concatenate([Yw.real, Yw.imag], axis=0)
-    c = np.linalg.lstsq(Rm, Q.T @ Yr, rcond=None)[0] / d.sc[:, None]
+    z = Q.T @ Yr
+    c = np.linalg.lstsq(Rm, z, rcond=None)[0] / d.sc[:, None]
+    sv = np.linalg.svd(Rm, compute_uv=False)
+    if sv[-1] > sv[0] * Rm.shape[0] * np.finfo(float).eps:
+        # lstsq kept every singular value (its default cutoff): P c = Q R R^-1 z = Q z, and
+        # the residual is the projection's, Yr - Q z (no basis needed: a derived design has
+        # none; the same to O(eps cond))
+        return Yr - Q @ z, c, Q
     return Yr - d.P @ c, c, Q
 
 
