@@ -7,28 +7,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from _refine_cases import EPS, OMEGA, SCALE, _data, _poles
 
 from fbslab.modal import lsfd
-from fbslab.modal.lsfd import _FixedSplit, _pole_parts, basis, normal_equations
-
-EPS = np.finfo(float).eps
-OMEGA = 2 * np.pi * np.arange(20.0, 420.0, 0.5)  # 800 lines
-SCALE = float(OMEGA.max())
-
-
-def _poles(fn, zeta):
-    wn = 2 * np.pi * np.asarray(fn, float)
-    z = np.asarray(zeta, float)
-    return wn * (-z + 1j * np.sqrt(1 - z**2))
-
-
-def _data(lam, n_cols, seed, level=0.01):
-    rng = np.random.default_rng(seed)
-    G = basis(lam, OMEGA, "receptance", True, 1)
-    H = G @ rng.standard_normal((G.shape[1], n_cols))
-    H /= np.sqrt(np.mean(np.abs(H) ** 2, axis=0))
-    noise = rng.standard_normal(H.shape) + 1j * rng.standard_normal(H.shape)
-    return H + level / np.sqrt(2) * noise
+from fbslab.modal.lsfd import _FixedSplit, _pole_parts, normal_equations
 
 
 def test_pole_parts_to_a_few_ulps_of_each_entry_down_to_the_damping_bound():
