@@ -17,6 +17,7 @@ import importlib
 
 import numpy as np
 import pytest
+from _solo_evidence_ref import projected_pairs, solo_tolerance
 
 from fbslab.modal import lsfd as lsfd_mod
 from fbslab.modal import poles as poles_mod
@@ -217,23 +218,13 @@ def test_solo_evidence_equals_the_explicit_projection():
     omega, lam, pseudo, H = _design_case()
     sigma2 = np.full(H.shape[1], 1e-6)
     E = solo_evidence(lam, omega, H, sigma2, "accelerance", True, 2)
-    Gm = lsfd_mod.basis(lam, omega, "accelerance", False, 0)
-    Gr = lsfd_mod.basis(np.zeros(0, complex), omega, "accelerance", True, 2)
-    Pm = np.concatenate([Gm.real, Gm.imag])
-    Pr = np.concatenate([Gr.real, Gr.imag])
-    Pr = Pr / np.linalg.norm(Pr, axis=0)
-    Qr = np.linalg.qr(Pr)[0]
-    cond_r = np.linalg.cond(Pr)
+    Qr, pairs, cond_r = projected_pairs(lam, omega)
     y = np.concatenate([H.real, H.imag])
     y = y - Qr @ (Qr.T @ y)
-    m = lam.size
-    for r in range(m):
-        g = Pm[:, [r, m + r]]
-        g = g - Qr @ (Qr.T @ g)
+    for r, g in enumerate(pairs):
         Qg = np.linalg.qr(g)[0]
         ref = float(np.sum((Qg.T @ y) ** 2 / sigma2[None, :]))
-        cond = np.linalg.cond(g / np.linalg.norm(g, axis=0))
-        assert abs(E[r] - ref) <= (1e2 * EPS * (cond + cond_r) + 1e-14 * cond**2) * ref
+        assert abs(E[r] - ref) <= solo_tolerance(g, cond_r) * ref
 
 
 def test_designs_are_kept_only_within_a_scope_and_per_thread():

@@ -23,6 +23,7 @@ import importlib
 
 import numpy as np
 import pytest
+from _solo_evidence_ref import projected_pairs, solo_tolerance
 
 from fbslab.modal import lsfd as lsfd_mod
 from fbslab.modal import picker as picker_mod
@@ -423,19 +424,9 @@ def test_solo_evidence_on_the_factor_equals_the_projection_of_the_lines():
         E = solo_evidence(lam, omega, H, sigma2, "accelerance", True, 2)
         d = lsfd_mod._design(lam, omega, "accelerance", True, 2)
         assert d.parent is not None  # the factored path was taken
-    Gm = lsfd_mod.basis(lam, omega, "accelerance", False, 0)
-    Gr = lsfd_mod.basis(np.zeros(0, complex), omega, "accelerance", True, 2)
-    Pm = np.concatenate([Gm.real, Gm.imag])
-    Pr = np.concatenate([Gr.real, Gr.imag])
-    Pr = Pr / np.linalg.norm(Pr, axis=0)
-    Qr = np.linalg.qr(Pr)[0]
-    cond_r = np.linalg.cond(Pr)
-    m = lam.size
-    for r in range(m):
-        g = Pm[:, [r, m + r]]
-        g = g - Qr @ (Qr.T @ g)
-        cond = np.linalg.cond(g / np.linalg.norm(g, axis=0))
-        assert abs(E[r] - ref[r]) <= (1e2 * EPS * (cond + cond_r) + 1e-14 * cond**2) * ref[r]
+    _, pairs, cond_r = projected_pairs(lam, omega)
+    for r, g in enumerate(pairs):
+        assert abs(E[r] - ref[r]) <= solo_tolerance(g, cond_r) * ref[r]
     short = solo_evidence(lam, omega[:-1], H[:-1], sigma2, "accelerance", True, 2)
     assert np.abs(short - ref).max() > 1e3 * np.abs(E - ref).max()
 
