@@ -37,7 +37,10 @@ and the ratio of its scatter to its stated total std); the one-step joint inerta
 noise-only and total standard deviation, and the share declared identifiable with the verdicts
 judged against noise only and against noise and geometry (``fbslab.joint.geometric_verdicts``).
 ``--joint-mass M`` gives the joint an inertance M (kg m^2), measured by the virtual point too,
-that the verdicts must flag.
+that the verdicts must flag. The share within the expanded uncertainty ``k_U95`` (Student's t
+with the Welch-Satterthwaite dof of the ten draws) is printed too; ``--vary-draws`` gives each
+seed set its own believed-geometry draws (otherwise all use the run's, and the coverage is
+conditional on those ten draws).
 (about 10 s per scenario on one core). With ``--out`` it also writes ``budget.csv``,
 ``budget.json``, the layout figure and the consistency figure of the all-errors scenario.
 """
@@ -67,6 +70,7 @@ from fbslab import joint as jmod  # noqa: E402
 from fbslab import pipeline, vpt  # noqa: E402
 from fbslab.models import reducer  # noqa: E402
 from fbslab.virtual import measure  # noqa: E402
+from fbslab.vpt import budget as vbudget  # noqa: E402
 
 
 def _rel_rms(H: np.ndarray, ref: np.ndarray) -> np.ndarray:
@@ -183,16 +187,19 @@ def geometric_k_spread(vs, geo, results, pairs, ia, ib, n_draws: int, method: st
     ks = []
     for j in range(n_draws):
         seed = 10_000 + j
-        lay = {h: vpt.perturb_layout(vs.layouts[h], vs.hubs[h], geo, seed) for h in ("A", "B")}
+        # each test its own believed geometry, as the bench draws each test's (vpt.budget.TESTS)
+        lay = {t: {h: vpt.perturb_layout(vs.layouts[h], vs.hubs[h], geo, seed, stream=f"draw.{t}")
+                   for h in names} for t, names in vbudget.TESTS}
         subs = []
         for h, iface in (("A", ia), ("B", ib)):
-            r = vpt.reconstruct(results[h].raw, [vs.hubs[h]], [lay[h]],
+            r = vpt.reconstruct(results[h].raw, [vs.hubs[h]], [lay[h][h]],
                                 mounts=None if results[h].mounts is None else [results[h].mounts[h]],
                                 decouple_sensor_mass=bool(results[h].frf.provenance["vpt"]
                                                           ["sensor_mass_decoupled"]))
             subs.append(r.frf.select(iface, iface))
         mab = results["AB"].mounts
-        rab = vpt.reconstruct(results["AB"].raw, [vs.hubs["A"], vs.hubs["B"]], [lay["A"], lay["B"]],
+        rab = vpt.reconstruct(results["AB"].raw, [vs.hubs["A"], vs.hubs["B"]],
+                              [lay["AB"]["A"], lay["AB"]["B"]],
                               mounts=None if mab is None else [mab["A"], mab["B"]],
                               decouple_sensor_mass=bool(results["A"].frf.provenance["vpt"]
                                                         ["sensor_mass_decoupled"]))
@@ -226,10 +233,13 @@ def _with_joint_mass(mass: float) -> None:
     reducer.full_model = lambda params=None, coupling="rigid": assembled(params, coupling)
 
 
-def coverage(n: int, extra: dict, joint_mass: float = 0.0) -> int:
+def coverage(n: int, extra: dict, joint_mass: float = 0.0, vary_draws: bool = False) -> int:
     """Coverage of the joint's error bars (noise-only and total) over ``n`` seed sets, and the
     share declared identifiable with the verdicts judged against noise only and against
-    noise and geometry (``fbslab.joint.geometric_verdicts``)."""
+    noise and geometry (``fbslab.joint.geometric_verdicts``). ``vary_draws``: each seed set
+    draws its own believed geometries (draw seed ``10_000 + 100 i``; the run's own for i = 0),
+    as independent tests would; otherwise every seed set uses the run's draws (10_000), and the
+    coverage is conditional on those ten draws."""
     print(f"# joint error-bar coverage -- {machine()}")
     print("| seeds | k err % | std noise % | std geometry % | z noise | z total | m z noise | "
           "m z total | m p total | k shift / std | identifiable (noise only) | identifiable | "
@@ -242,14 +252,20 @@ def coverage(n: int, extra: dict, joint_mass: float = 0.0) -> int:
         _with_joint_mass(joint_mass)
     zt, zn, idn, idt = [], [], [], []
     czt, czn, cerr, cstd = [], [], [], []
+    k_in95, c_in95, k_nu, c_nu = [], [], [], []
     t0, c0 = time.perf_counter(), time.process_time()
     for i in range(n):
         cfg = {**extra, "seeds": {"A": 1 + 10 * i, "B": 2 + 10 * i, "AB": 3 + 10 * i}}
         s = pipeline.setup(cfg)
         subs = pipeline.stage_measurement(s, m)
         j = pipeline.stage_joint(s, subs, defer_warnings=True)
-        pipeline.stage_geometric_uncertainty(s, subs, j)
+        pipeline.stage_geometric_uncertainty(s, subs, j,
+                                             draw_seed=10_000 + (100 * i if vary_draws else 0))
         p = j.summary["pairs"][0]
+        for q, acc, nus in (("k", k_in95, k_nu), ("c", c_in95, c_nu)):
+            if p.get(f"{q}_U95") is not None:
+                acc.append(abs(p[q] - p[f"{q}_true"]) <= p[f"{q}_U95"])
+                nus.append(p.get(f"{q}_dof") or np.inf)
         v = j.estimate.verdicts[0]
         g = v.geometry or {}
         noise_only = g.get("noise_only", {}).get("identifiable", p["identifiable"])
@@ -289,6 +305,11 @@ def coverage(n: int, extra: dict, joint_mass: float = 0.0) -> int:
           f"{np.sqrt(np.mean(np.square(czn))):.2f}); mean error {100 * np.mean(cerr):+.3f} % "
           f"(+- {100 * np.std(cerr, ddof=1) / np.sqrt(n):.3f}), scatter / stated total std "
           f"{ratio:.2f} (95 % range for right error bars {lo:.2f}-{hi:.2f})")
+    if k_in95:
+        draws = "varied per seed set" if vary_draws else "the run's own for every seed set"
+        print(f"# within the expanded uncertainty U95 = t_0.975(nu_eff) std (Welch-Satterthwaite"
+              f" dof, median k {np.median(k_nu):.1f}, c {np.median(c_nu):.1f}): k "
+              f"{np.mean(k_in95):.0%}, c {np.mean(c_in95):.0%} (95 % expected; draws {draws})")
     print(f"# {n} seed sets: {time.perf_counter() - t0:.0f} s wall, "
           f"{time.process_time() - c0:.0f} s CPU")
     return 0
@@ -313,6 +334,9 @@ def main(argv: list[str] | None = None) -> int:
                          "error stds scaled (e.g. 0.5,0.25,0.1)")
     ap.add_argument("--coverage", type=int, default=0,
                     help="coverage of the run's joint error bars over N seed sets (see above)")
+    ap.add_argument("--vary-draws", action="store_true",
+                    help="with --coverage: each seed set its own believed-geometry draws "
+                         "(unconditional coverage; default: the run's draws for all)")
     ap.add_argument("--joint-mass", type=float, default=0.0,
                     help="with --coverage: an inertance on the joint (kg m^2), measured by the "
                          "virtual point too: the verdicts must flag it")
@@ -321,7 +345,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.coverage:
         return coverage(args.coverage,
                         {"vpt": {"errors": _bench_table(args.bench)}} if args.bench else {},
-                        joint_mass=args.joint_mass)
+                        joint_mass=args.joint_mass, vary_draws=args.vary_draws)
     s = pipeline.setup()
     m = pipeline.stage_models(s)
     vs = vpt.load_setup()

@@ -532,16 +532,22 @@ def stage_joint(s: Setup, subs: dict[str, Subsystem], say: Say = _quiet,
 
 
 def stage_geometric_uncertainty(s: Setup, subs: dict[str, Subsystem], joint: Joint,
-                                say: Say = _quiet) -> None:
+                                say: Say = _quiet, draw_seed: int = 10_000) -> None:
     """Stage 5b (virtual point, ``[vpt] draws`` > 0): the stated geometric uncertainty of the
     bench propagated into the joint's error bars.
 
     The same raw channel/impact data are re-reduced with ``draws`` believed geometries drawn
-    with the stated position/orientation stds (:func:`fbslab.vpt.budget.geometric_spread`,
-    identification by the run's method and noise level); the spread of k (c) is the geometric part, combined
+    with the stated position/orientation stds, each test (A, B, AB) its own as on the bench
+    (:func:`fbslab.vpt.budget.geometric_spread`, identification by the run's method and
+    noise level); the spread of k (c) is the geometric part, combined
     with the identification's own standard error in quadrature (GUM 5.1.2). Each pair of
     ``joint.summary`` gains ``k_std_noise`` (the identification's), ``k_std_geometry`` and
     ``k_std`` becomes their combination (likewise c); ``geometric_uncertainty`` says how.
+    ``k_dof`` is the combination's Welch-Satterthwaite effective degrees of freedom (the noise
+    part exactly known, each drawn part ``draws - 1``; GUM G.4.1, eq. G.2b) and ``k_U95`` its
+    expanded uncertainty ``t_0.975(k_dof) k_std`` (GUM G.4.2; likewise c): the 95 % interval
+    that allows for the few draws. ``draw_seed``: the draws' seed (draw j uses
+    ``draw_seed + j``; :func:`fbslab.vpt.budget.geometric_spread`).
     """
     from .vpt import budget as vbudget
 
@@ -557,7 +563,7 @@ def stage_geometric_uncertainty(s: Setup, subs: dict[str, Subsystem], joint: Joi
         {"A": subs["A"].vpt, "B": subs["B"].vpt, "AB": joint.vpt}, s.vpt.hubs, s.vpt.layouts,
         s.vpt.errors, pairs, draws=draws, method=jc["method"],
         band=tuple(jc["band"]) if jc["band"] else None, noise_level=_noise_level(s),
-        decouple_sensor_mass=s.vpt.decouple_sensor_mass)
+        decouple_sensor_mass=s.vpt.decouple_sensor_mass, seed=int(draw_seed))
     joint.spread = spread
     for i, p in enumerate(joint.summary["pairs"]):
         for q in ("k", "c"):
@@ -571,6 +577,10 @@ def stage_geometric_uncertainty(s: Setup, subs: dict[str, Subsystem], joint: Joi
                 geo_std = float(np.hypot(geo_std, mnt[i]))
             if noise_std is not None and np.isfinite(geo_std):
                 p[f"{q}_std"] = float(np.hypot(noise_std, geo_std))
+                p[f"{q}_dof"], p[f"{q}_U95"] = _expanded(
+                    p[f"{q}_std"], [(float(getattr(spread, f"{q}_std")[i]), spread.k.shape[0])]
+                    + ([] if mnt is None else [(float(mnt[i]), getattr(spread, f"{q}_mounts")
+                                                .shape[0])]))
         if p.get("k_std"):
             p["k_z"] = (p["k"] - p["k_true"]) / p["k_std"]
     joint.summary["geometric_uncertainty"] = {
@@ -583,6 +593,19 @@ def stage_geometric_uncertainty(s: Setup, subs: dict[str, Subsystem], joint: Joi
         "verdicts": "judged against noise and geometry (fbslab.joint.geometric_verdicts)",
     }
     _judge_with_geometry(joint, spread)
+
+
+def _expanded(total: float, parts: list[tuple[float, int]]) -> tuple[float | None, float]:
+    """Welch-Satterthwaite effective degrees of freedom of a combined standard uncertainty
+    ``total`` whose drawn ``parts`` (std, number of draws) are sample stds of ``n - 1`` degrees
+    of freedom, the rest exactly known, ``nu = total^4 / sum(std^4 / (n - 1))`` (GUM G.4.1,
+    eq. G.2b), and its 95 % expanded uncertainty ``t_0.975(nu) total`` (GUM G.4.2). Returns
+    (nu or None when infinite, U95)."""
+    from scipy import stats
+
+    den = sum(sd**4 / (n - 1) for sd, n in parts if n > 1 and np.isfinite(sd))
+    nu = total**4 / den if den > 0 else np.inf
+    return (float(nu) if np.isfinite(nu) else None), float(stats.t.ppf(0.975, nu) * total)
 
 
 def _geometric_draws(s: Setup) -> bool:

@@ -173,13 +173,20 @@ def _rotation(phi: np.ndarray) -> np.ndarray:
     return out
 
 
-def perturb_layout(layout: Layout, hub: Hub, errors: BenchErrors, seed: int) -> Layout:
-    """The true layout of a test: the nominal one with the geometric errors drawn."""
+def perturb_layout(layout: Layout, hub: Hub, errors: BenchErrors, seed: int,
+                   stream: str = "") -> Layout:
+    """The true layout of a test: the nominal one with the geometric errors drawn.
+
+    ``stream`` (default ``""``: the bench's own draw of a test measured with ``seed``) names a
+    further stream of the same seed, ``source_rng(seed, source + "." + stream, hub)``: the
+    believed geometries of :func:`fbslab.vpt.budget.geometric_spread` draw each test's from
+    its own (``"draw.A"``, ``"draw.AB"``, ...), independent as the bench's are."""
     ns, ni = len(layout.sensors), len(layout.impacts)
-    dps = source_rng(seed, "sensor_position", hub.name).standard_normal((ns, 3))
-    dos = source_rng(seed, "sensor_orientation", hub.name).standard_normal((ns, 3))
-    dpi = source_rng(seed, "impact_position", hub.name).standard_normal((ni, 3))
-    ddi = source_rng(seed, "impact_direction", hub.name).standard_normal((ni, 3))
+    sfx = f".{stream}" if stream else ""
+    dps = source_rng(seed, "sensor_position" + sfx, hub.name).standard_normal((ns, 3))
+    dos = source_rng(seed, "sensor_orientation" + sfx, hub.name).standard_normal((ns, 3))
+    dpi = source_rng(seed, "impact_position" + sfx, hub.name).standard_normal((ni, 3))
+    ddi = source_rng(seed, "impact_direction" + sfx, hub.name).standard_normal((ni, 3))
     Rs = _rotation(errors.sensor_orientation_std * dos)
     Ri = _rotation(errors.impact_direction_std * ddi)
     sensors = tuple(

@@ -4,8 +4,9 @@ Two jobs, both on the data of one run:
 
 * :func:`geometric_spread` -- the joint's stiffness and damping when the SAME raw channel/impact
   data are re-reduced with geometries drawn around the nominal one with the stated position and
-  orientation standard deviations (first-order Monte Carlo propagation of the believed
-  geometry's uncertainty, JCGM 101:2008 "GUM Supplement 1", section 7): its standard deviation
+  orientation standard deviations, each test (A, B, AB) its own as on the bench (:data:`TESTS`;
+  first-order Monte Carlo propagation of the believed geometry's uncertainty, JCGM 101:2008
+  "GUM Supplement 1", section 7): its standard deviation
   is the geometric part of the joint's error bar, combined with the identification's own (noise)
   standard error in quadrature (independent sources, GUM 5.1.2). In the same draws the sensor
   mounts' resonances are drawn from their stated scatter (nominal geometry,
@@ -59,6 +60,11 @@ __all__ = ["GEOMETRIC", "hub_maps", "apply_maps", "mode_peaks", "peak_windows",
 #: The error sources whose uncertainty the engineer can state and propagate (the believed
 #: geometry); the others (noise aside) are biases of the bench model.
 GEOMETRIC = ("sensor_position", "sensor_orientation", "impact_position", "impact_direction")
+
+#: The tests of a run and the hubs each instruments: the subsystems' and the assembly's. Each
+#: test is set up on its own (sensors seated, hammer hits), so the bench draws each test's
+#: geometric errors independently, and the propagation must too (:func:`geometric_spread`).
+TESTS = (("A", ("A",)), ("B", ("B",)), ("AB", ("A", "B")))
 
 
 def geometric_only(errors: BenchErrors) -> bool:
@@ -239,6 +245,13 @@ def geometric_spread(results: Mapping[str, VPTResult], hubs: Mapping[str, Hub],
     of ``errors`` (:func:`fbslab.vpt.perturb_layout`, seeds ``seed + j``), and the joint is
     identified again on each: the spread is what the geometry the engineer believes, known
     only to its stated std, does to k and c (first order: the true geometry is one such draw).
+    Each test (:data:`TESTS`: A, B and the assembly) gets its own believed geometry
+    (``stream="draw.<test>"``): the bench draws each test's errors independently (sensors
+    seated and hammer hits per test): a hub's believed error shared by its subsystem test and
+    the assembly test partly cancels in the joint's c and adds up in its k. Measured on the
+    default bench (seed set 1-3, 100-200 draws; the truth: the scatter over 200 seed sets of
+    true geometries at 1e-4 noise): c's geometric std 0.22 % shared, 0.41 % per test, truth
+    0.38 +- 0.02 %; k's 0.128 % shared, 0.104 % per test, truth 0.097 +- 0.005 %.
 
     Parameters
     ----------
@@ -286,13 +299,15 @@ def geometric_spread(results: Mapping[str, VPTResult], hubs: Mapping[str, Hub],
         m = fixed[test]
         return None if m is None else [m[h] for h in names]
 
-    def rereduce(lay: Mapping[str, Layout], drawn: Mapping[str, Any] | None) -> Any:
-        subs = [reconstruct(results[h].raw, [hubs[h]], [lay[h]], consistency=False,
+    def rereduce(lay: Mapping[str, Mapping[str, Layout]], drawn: Mapping[str, Any] | None
+                 ) -> Any:
+        subs = [reconstruct(results[h].raw, [hubs[h]], [lay[h][h]], consistency=False,
                             decouple_sensor_mass=decouple_sensor_mass,
                             noise_parts=results[h].raw_noise if propagated else None,
                             mounts=mounts_of(h, [h], drawn)).frf.select(d, d)
                 for h, d in (("A", ia), ("B", ib))]
-        ab = reconstruct(results["AB"].raw, [hubs["A"], hubs["B"]], [lay["A"], lay["B"]],
+        ab = reconstruct(results["AB"].raw, [hubs["A"], hubs["B"]],
+                         [lay["AB"]["A"], lay["AB"]["B"]],
                          consistency=False, decouple_sensor_mass=decouple_sensor_mass,
                          noise_parts=results["AB"].raw_noise if propagated else None,
                          mounts=mounts_of("AB", ["A", "B"], drawn)).frf.select(ia + ib, ia + ib)
@@ -300,20 +315,24 @@ def geometric_spread(results: Mapping[str, VPTResult], hubs: Mapping[str, Hub],
             warnings.simplefilter("ignore", IllConditionedWarning)
             return identify(ab, subs, list(pairs), method=method, band=band, noise=noise)
 
+    nominal = {t: {h: layouts[h] for h in names} for t, names in TESTS}
     draw_mounts = mounts and all(
         drawn_mounts(results[h], [hubs[h]], errors, seed, h) is not None for h in ("A", "B"))
     km, cm = [], []
     for j in range(draws):
         if draw_mounts:  # nominal geometry, drawn mounts
             drawn = {t: drawn_mounts(results[t], [hubs[n] for n in names], errors, seed + j, t)
-                     for t, names in (("A", ["A"]), ("B", ["B"]), ("AB", ["A", "B"]))}
+                     for t, names in TESTS}
             try:
-                pm = rereduce(layouts, drawn).to_dict()["pairs"]
+                pm = rereduce(nominal, drawn).to_dict()["pairs"]
                 km.append([p["k"] for p in pm])
                 cm.append([p["c"] for p in pm])
             except FbslabError:
                 pass
-        lay = {h: perturb_layout(layouts[h], hubs[h], geo, seed + j) for h in ("A", "B")}
+        # each test (A, B, AB) its own believed geometry, as the bench draws each test's
+        # own (fbslab.vpt.measure_interface: perturb_layout with the test's seed)
+        lay = {t: {h: perturb_layout(layouts[h], hubs[h], geo, seed + j, stream=f"draw.{t}")
+                   for h in names} for t, names in TESTS}
         try:
             est = rereduce(lay, None)
         except FbslabError:
