@@ -756,7 +756,7 @@ def _write(out: str | Path, figures: Mapping[str, Any], tables: Mapping[str, pd.
     from matplotlib import rc_context
 
     from ._outputs import staged_outputs
-    from .plot.frf import STYLE
+    from .plot.frf import STYLE, savefig_once
 
     d = Path(out)
     if d.exists() and not d.is_dir():
@@ -767,7 +767,7 @@ def _write(out: str | Path, figures: Mapping[str, Any], tables: Mapping[str, pd.
         for name, fig in figures.items():
             path = d / f"{name}.png"
             bar.update(0, note=f"saving {path.name}")
-            fig.savefig(staged.path(path), format="png", dpi=STYLE["savefig.dpi"])
+            savefig_once(fig, staged.path(path), format="png", dpi=STYLE["savefig.dpi"])
             fig_paths.append(str(path))
             bar.update(note=path.name)
         for name, df in tables.items():

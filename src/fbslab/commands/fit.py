@@ -343,10 +343,11 @@ def _run(args, inp: Path, out: Path, summary_path: Path, band, shapes_path: Path
             else:
                 write_shapes_h5(target, model, shp, part)
         if chart_path is not None:
+            from ..plot.frf import savefig_once
             from ..plot.stabilisation import plot_stabilisation
 
             ax = plot_stabilisation(model, title=f"Stabilisation chart of {inp.name}")
-            ax.figure.savefig(staged.path(chart_path), dpi=130)
+            savefig_once(ax.figure, staged.path(chart_path), dpi=130)  # drawn once
     sp.next()
     sp.later(f"{out}: {model.n_modes} mode(s) in {model.band[0]:g}-{model.band[1]:g} Hz "
              f"({', '.join(f'{f:.5g}' for f in model.frequencies_hz)} Hz), relative RMS misfit "

@@ -20,6 +20,7 @@ from __future__ import annotations
 import re
 import textwrap
 from collections.abc import Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -40,6 +41,7 @@ __all__ = [
     "add_zoom_inset",
     "frf_figure",
     "save_figure",
+    "savefig_once",
 ]
 
 #: Line colours of successive predictions (matplotlib's tab10, colour-blind friendlier order).
@@ -449,7 +451,8 @@ def _figure_legend(fig: Any, handles: list, labels: list, ncol: int, note: str |
 def save_figure(fig: Any, path: str | Path, *, dpi: int | None = None) -> Path:
     """Write a figure atomically (temporary file next to ``path``, then rename).
 
-    The format follows the suffix of ``path`` (``.png`` by default when there is none).
+    The format follows the suffix of ``path`` (``.png`` by default when there is none). The
+    figure is drawn once (:func:`savefig_once`), under :data:`STYLE`.
 
     Returns
     -------
@@ -460,5 +463,83 @@ def save_figure(fig: Any, path: str | Path, *, dpi: int | None = None) -> Path:
     p = Path(path)
     fmt = p.suffix[1:].lower() or "png"
     with rc_context(STYLE), atomic_path(p, suffix=f".{fmt}") as tmp:
-        fig.savefig(tmp, format=fmt, dpi=dpi or STYLE["savefig.dpi"])
+        savefig_once(fig, tmp, format=fmt, dpi=dpi or STYLE["savefig.dpi"])
     return p
+
+
+#: zlib level of fbslab's PNGs: 3 encodes the report's figures about 1.4x faster than
+#: Pillow's default 6, for files within a few percent of the size (the same pixels).
+PNG_LEVEL = 3
+
+
+def savefig_once(fig: Any, path: str | Path, *, format: str | None = None,
+                 dpi: float | None = None) -> None:
+    """``fig.savefig(path, format=format, dpi=dpi)``, the same pixels, drawn once.
+
+    With a layout engine (``layout="constrained"``, or the placeholder ``fig.tight_layout()``
+    leaves), ``savefig`` draws a figure twice: a dry run, every artist drawn to a disabled
+    renderer, whose only lasting effect is the layout, and the real draw. For a PNG on an Agg
+    canvas (or a figure without one) the layout engine is run here once, as the dry run
+    does (at the saving dpi, before anything is drawn), then detached for the one real draw
+    and given back: a fifth to a third less time per report figure saved
+    (``benchmarks/figures.py``). Other formats and other canvases (a GUI's) go to
+    ``savefig`` as they are.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+    path : path-like
+        The file (its suffix gives the format when ``format`` is None).
+    format : str, optional
+    dpi : float, optional
+        Dots per inch (default: ``rcParams["savefig.dpi"]``, the figure's own for "figure").
+    """
+    import matplotlib as mpl
+
+    fmt = (format or Path(path).suffix[1:] or mpl.rcParams["savefig.format"]).lower()
+    if dpi is None:
+        dpi = mpl.rcParams["savefig.dpi"]
+        dpi = fig.dpi if dpi == "figure" else dpi
+    if fmt != "png" or _agg_canvas(fig) is None:
+        fig.savefig(path, format=fmt, dpi=dpi)
+        return
+    with _laid_out_once(fig, float(dpi)):
+        fig.savefig(path, format=fmt, dpi=dpi, pil_kwargs={"compress_level": PNG_LEVEL})
+
+
+def _agg_canvas(fig: Any) -> Any:
+    """The figure's Agg canvas (one is attached to a figure without any), or None for any
+    other canvas (a GUI's)."""
+    from matplotlib.backend_bases import FigureCanvasBase
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    if type(fig.canvas) is FigureCanvasBase:
+        FigureCanvasAgg(fig)
+    return fig.canvas if type(fig.canvas) is FigureCanvasAgg else None
+
+
+@contextmanager
+def _laid_out_once(fig: Any, dpi: float):
+    """The figure's layout engine run once at ``dpi`` (as ``savefig``'s dry run does), then
+    detached (``None``: ``savefig`` makes no dry run) until the block ends."""
+    import matplotlib as mpl
+
+    engine = fig.get_layout_engine()
+    if engine is None:
+        yield
+        return
+    dpi0 = fig.dpi
+    try:
+        fig.dpi = dpi  # text is measured at the saving dpi, as in savefig's dry run
+        if fig.axes:  # Figure.draw's condition for running the engine
+            try:
+                engine.execute(fig)
+            except ValueError:  # what Figure.draw does with it
+                pass
+        with mpl.rc_context({"figure.autolayout": False,
+                             "figure.constrained_layout.use": False}):
+            fig.set_layout_engine(None)
+        yield
+    finally:
+        fig.dpi = dpi0
+        fig.set_layout_engine(engine)
