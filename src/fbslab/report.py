@@ -420,16 +420,22 @@ def write_report(outdir: str | Path, result: RunResult, path_for: PathFor | None
                 + ("; and again with the nominal geometry and the sensor mounts' resonances drawn "
                    "from their stated scatter (`k std = sqrt(noise² + geometry² + mounts²)`"
                    if "sensor_mounts" in geo["sources"] else "; (`k std = sqrt(noise² + geometry²)`")
-                + "; JCGM 101 Monte Carlo, GUM 5.1.2).",
+                + "; JCGM 101 Monte Carlo, GUM 5.1.2). Each test (A, B, the assembly) gets its "
+                "own believed geometry in each draw, as on the bench. `dof`: the total's "
+                "Welch-Satterthwaite effective degrees of freedom (a drawn part has draws - 1; "
+                "GUM G.4.1); `U95`: its 95 % expanded uncertainty t(0.975, dof) x total std "
+                "(GUM G.4.2), the interval to quote when the draws are few.",
                 "",
                 _table(joint["pairs"], [
                     ("a", "a", ""), ("k_std_noise", "k std, noise", ".3g"),
                     ("k_std_geometry", "k std, geometry", ".3g"),
                     ("k_std_mounts", "k std, sensor mounts", ".3g"), ("k_std", "k std, total", ".3g"),
-                    ("k_z", "error / total std", ".2f"),
+                    ("k_z", "error / total std", ".2f"), ("k_dof", "k dof", ".3g"),
+                    ("k_U95", "k U95", ".3g"),
                     ("c_std_noise", "c std, noise", ".2g"),
                     ("c_std_geometry", "c std, geometry", ".2g"),
-                    ("c_std_mounts", "c std, sensor mounts", ".2g")]),
+                    ("c_std_mounts", "c std, sensor mounts", ".2g"), ("c_std", "c std, total", ".2g"),
+                    ("c_dof", "c dof", ".3g"), ("c_U95", "c U95", ".2g")]),
                 "",
             ]
             lines += _joint_verdicts(joint)
