@@ -166,46 +166,28 @@ def run_scenario(s, m, vs: vpt.VPTSetup, errors: vpt.BenchErrors | None, seed_of
     row["k_std"] = p["k_std"]
     row["k_geo_std_%"] = float("nan")
     row["k_z_total"] = row["k_z"]
-    geo = errors.only(*GEOMETRIC) if errors is not None else None
+    geo = errors.only(*vbudget.GEOMETRIC) if errors is not None else None
     if geo is not None and geo.active() and n_draws > 0:
-        sd = geometric_k_spread(vs, geo, results, pairs, ia, ib, n_draws, cfg["joint"]["method"])
+        sd = geometric_k_spread(vs, geo, results, pairs, n_draws, cfg["joint"]["method"])
         row["k_geo_std_%"] = 100 * sd / k_true
         tot = float(np.hypot(p["k_std"], sd))
         row["k_z_total"] = (p["k"] - k_true) / tot
     return row, results
 
 
-#: The error sources a Monte Carlo over the believed geometry can propagate.
-GEOMETRIC = ("sensor_position", "sensor_orientation", "impact_position", "impact_direction")
-
-
-def geometric_k_spread(vs, geo, results, pairs, ia, ib, n_draws: int, method: str) -> float:
+def geometric_k_spread(vs, geo, results, pairs, n_draws: int, method: str) -> float:
     """Standard deviation of the identified k when the raw data of A, B and AB are
     re-reduced with ``n_draws`` geometries drawn around the nominal one with the stated
-    position/orientation stds: what the engineer can compute to propagate the geometric
-    uncertainty into the joint's error bar (first order: the true geometry is one such draw)."""
-    ks = []
-    for j in range(n_draws):
-        seed = 10_000 + j
-        # each test its own believed geometry, as the bench draws each test's (vpt.budget.TESTS)
-        lay = {t: {h: vpt.perturb_layout(vs.layouts[h], vs.hubs[h], geo, seed, stream=f"draw.{t}")
-                   for h in names} for t, names in vbudget.TESTS}
-        subs = []
-        for h, iface in (("A", ia), ("B", ib)):
-            r = vpt.reconstruct(results[h].raw, [vs.hubs[h]], [lay[h][h]],
-                                mounts=None if results[h].mounts is None else [results[h].mounts[h]],
-                                decouple_sensor_mass=bool(results[h].frf.provenance["vpt"]
-                                                          ["sensor_mass_decoupled"]))
-            subs.append(r.frf.select(iface, iface))
-        mab = results["AB"].mounts
-        rab = vpt.reconstruct(results["AB"].raw, [vs.hubs["A"], vs.hubs["B"]],
-                              [lay["AB"]["A"], lay["AB"]["B"]],
-                              mounts=None if mab is None else [mab["A"], mab["B"]],
-                              decouple_sensor_mass=bool(results["A"].frf.provenance["vpt"]
-                                                        ["sensor_mass_decoupled"]))
-        est = jmod.identify_joint(rab.frf.select(ia + ib, ia + ib), subs, pairs, method=method)
-        ks.append(est.to_dict()["pairs"][0]["k"])
-    return float(np.std(ks, ddof=1))
+    position/orientation stds: :func:`fbslab.vpt.budget.geometric_spread` (each test its own
+    believed geometry, the run's nominal mounts, no mount draws; each re-reduction weighted by
+    the noise it propagates, as the row's own identification is), what the engineer can compute
+    to propagate the geometric uncertainty into the joint's error bar (first order: the true
+    geometry is one such draw)."""
+    spread = vbudget.geometric_spread(
+        results, vs.hubs, vs.layouts, geo, pairs, draws=n_draws, seed=10_000, method=method,
+        decouple_sensor_mass=bool(results["A"].frf.provenance["vpt"]["sensor_mass_decoupled"]),
+        mounts=False)
+    return float(spread.k_std[0])
 
 
 def _bench_table(name: str) -> dict:
@@ -328,7 +310,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="factor on the default geometric error stds (positions, orientations)")
     ap.add_argument("--draws", type=int, default=0,
                     help="geometry draws propagating the position/orientation uncertainty into "
-                         "the joint's k error bar (k_geo_std_%%, k_z_total); 0: off")
+                         "the joint's k error bar (k_geo_std_%%, k_z_total); 0: off, else >= 2")
     ap.add_argument("--scales", default="",
                     help="comma-separated factors: extra all-errors scenarios with the geometric "
                          "error stds scaled (e.g. 0.5,0.25,0.1)")
